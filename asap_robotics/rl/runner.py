@@ -30,13 +30,70 @@ class TrainingInterrupted(Exception):
     """Raised at the end of the iteration during which SIGINT arrived."""
 
 
+RECENT_EPISODES = 100
+"""How many of the latest finished episodes the mean return and length are taken over (rsl-rl's number)."""
+
+
 class ProgressLogger(Logger):
-    """rsl-rl's logger, printing one line per iteration and keeping a history of the key figures."""
+    """rsl-rl's logger, printing one line per iteration and keeping a history of the key figures.
+
+    It also keeps the returns and lengths of the latest episodes on the device: rsl-rl's logger gathers
+    them on the host after every env step (``nonzero()`` and ``.cpu()``), which makes the CPU wait for
+    the GPU once per step. Here they go into a ring buffer by masked scatter, and cross to the host once
+    per iteration, when the line is printed.
+    """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.history: list[dict[str, float]] = []
         self.stop_requested = False
+        # One spare slot at the end takes the writes of the envs that did not finish.
+        self._recent_returns = torch.zeros(RECENT_EPISODES + 1, device=self.device)
+        self._recent_lengths = torch.zeros(RECENT_EPISODES + 1, device=self.device)
+        self._episodes_done = torch.zeros((), dtype=torch.long, device=self.device)
+
+    def process_env_step(
+        self,
+        rewards: torch.Tensor,
+        dones: torch.Tensor,
+        extras: dict,
+        intrinsic_rewards: torch.Tensor | None = None,
+    ) -> None:
+        """rsl-rl's bookkeeping of the step, without waiting for the device."""
+        if self.writer is None:
+            return
+        if intrinsic_rewards is not None:  # RND's split returns: rsl-rl's own (synchronizing) bookkeeping
+            super().process_env_step(rewards, dones, extras, intrinsic_rewards)
+            return
+        if "episode" in extras:
+            self.ep_extras.append(extras["episode"])
+        elif "log" in extras:
+            self.ep_extras.append(extras["log"])
+        self.cur_reward_sum += rewards
+        self.cur_episode_length += 1
+
+        done = dones.view(-1) > 0
+        rank = torch.cumsum(done, 0) - 1  # order of the finished envs, as rsl-rl's nonzero() lists them
+        finished = rank[-1] + 1
+        # When more than RECENT_EPISODES finish at once, rsl-rl's deque keeps the last of them; keeping
+        # only those also makes the slots unique (the order of colliding writes is undefined on a GPU).
+        keep = done & (rank >= finished - RECENT_EPISODES)
+        slot = torch.where(keep, (self._episodes_done + rank) % RECENT_EPISODES, RECENT_EPISODES)
+        self._recent_returns.scatter_(0, slot, self.cur_reward_sum)
+        self._recent_lengths.scatter_(0, slot, self.cur_episode_length)
+        self._episodes_done += finished
+        self.cur_reward_sum.masked_fill_(done, 0.0)
+        self.cur_episode_length.masked_fill_(done, 0.0)
+
+    def _gather_recent_episodes(self) -> None:
+        """Fill rsl-rl's host-side deques from the device ring buffer (one transfer per iteration)."""
+        if self.cfg["algorithm"].get("rnd_cfg"):
+            return
+        filled = min(int(self._episodes_done), RECENT_EPISODES)
+        self.rewbuffer.clear()
+        self.lenbuffer.clear()
+        self.rewbuffer.extend(self._recent_returns[:filled].tolist())
+        self.lenbuffer.extend(self._recent_lengths[:filled].tolist())
 
     def log(
         self,
@@ -51,6 +108,8 @@ class ProgressLogger(Logger):
         rnd_weight: float | None,
         **kwargs: Any,
     ) -> None:
+        if self.writer is not None:
+            self._gather_recent_episodes()
         with contextlib.redirect_stdout(io.StringIO()):
             super().log(
                 it,
