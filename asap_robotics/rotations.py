@@ -6,20 +6,36 @@ import math
 
 import torch
 
+_CONSTANTS: dict[tuple[str, torch.device, torch.dtype], torch.Tensor] = {}
+
+
+def _constant(name: str, values: list, like: torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor:
+    """A small constant tensor on ``like``'s device, made once.
+
+    Made once because a host-to-device copy may not happen while the env step is recorded as a CUDA graph
+    (the first, eager steps create every constant).
+    """
+    dtype = dtype or like.dtype
+    key = (name, like.device, dtype)
+    tensor = _CONSTANTS.get(key)
+    if tensor is None:
+        tensor = _CONSTANTS[key] = torch.tensor(values, device=like.device, dtype=dtype)
+    return tensor
+
+
+# q1 ⊗ q2 = L(q1) q2, with L(q1)[i][j] = sign[i][j] · q1[index[i][j]].
+_MUL_INDEX = [[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]]
+_MUL_SIGN = [[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]]
+
 
 def quat_mul(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
-    """Hamilton product q1 ⊗ q2."""
-    w1, x1, y1, z1 = q1.unbind(-1)
-    w2, x2, y2, z2 = q2.unbind(-1)
-    return torch.stack(
-        (
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ),
-        dim=-1,
-    )
+    """Hamilton product q1 ⊗ q2.
+
+    Written as the 4×4 matrix of q1 times q2: four GPU kernels, where the sixteen products written
+    out take about thirty (the env step is bound by kernel count, not arithmetic).
+    """
+    left = q1[..., _constant("mul_index", _MUL_INDEX, q1, torch.long)] * _constant("mul_sign", _MUL_SIGN, q1)
+    return (left * q2.unsqueeze(-2)).sum(-1)
 
 
 def quat_conjugate(q: torch.Tensor) -> torch.Tensor:
@@ -39,20 +55,21 @@ def quat_apply_inverse(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return quat_apply(quat_conjugate(q), v)
 
 
+# Each component is one product of half-angle cosines/sines plus or minus another, with the factors
+# taken from (cr, cp, cy, sr, sp, sy): w = cr·cp·cy + sr·sp·sy, x = sr·cp·cy − cr·sp·sy,
+# y = cr·sp·cy + sr·cp·sy, z = cr·cp·sy − sr·sp·cy.
+_EULER_FIRST = [[0, 1, 2], [3, 1, 2], [0, 4, 2], [0, 1, 5]]
+_EULER_SECOND = [[3, 4, 5], [0, 4, 5], [3, 1, 5], [3, 4, 2]]
+_EULER_SIGN = [1, -1, 1, -1]
+
+
 def quat_from_euler_xyz(roll: torch.Tensor, pitch: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
     """Quaternion of the extrinsic x-y-z (roll, pitch, yaw) rotation, i.e. R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = torch.cos(roll * 0.5), torch.sin(roll * 0.5)
-    cp, sp = torch.cos(pitch * 0.5), torch.sin(pitch * 0.5)
-    cy, sy = torch.cos(yaw * 0.5), torch.sin(yaw * 0.5)
-    return torch.stack(
-        (
-            cy * cr * cp + sy * sr * sp,
-            cy * sr * cp - sy * cr * sp,
-            cy * cr * sp + sy * sr * cp,
-            sy * cr * cp - cy * sr * sp,
-        ),
-        dim=-1,
-    )
+    half = torch.stack((roll, pitch, yaw), dim=-1) * 0.5
+    factors = torch.cat((half.cos(), half.sin()), dim=-1)
+    first = factors[..., _constant("euler_first", _EULER_FIRST, half, torch.long)].prod(-1)
+    second = factors[..., _constant("euler_second", _EULER_SECOND, half, torch.long)].prod(-1)
+    return first + _constant("euler_sign", _EULER_SIGN, half) * second
 
 
 def quat_from_angle_axis(angle: torch.Tensor, axis: torch.Tensor) -> torch.Tensor:

@@ -100,21 +100,32 @@ class UniformPoseCommand(Command):
             "orientation_error": torch.zeros(env.num_envs, device=env.device),
         }
 
+        ranges = torch.tensor(
+            [cfg.pos_x, cfg.pos_y, cfg.pos_z, cfg.roll, cfg.pitch, cfg.yaw], device=env.device
+        )
+        self._low, self._span = ranges[:, 0], ranges[:, 1] - ranges[:, 0]
+
     def _resample(self, mask: torch.Tensor) -> None:
-        n, dev, c = self.env.num_envs, self.env.device, self.cfg
-        pos = torch.stack([uniform((n,), *r, dev) for r in (c.pos_x, c.pos_y, c.pos_z)], dim=-1)
-        quat = rot.quat_from_euler_xyz(*(uniform((n,), *r, dev) for r in (c.roll, c.pitch, c.yaw)))
-        self.command.copy_(torch.where(mask.unsqueeze(-1), torch.cat((pos, quat), dim=-1), self.command))
+        # One draw for the six ranges of every world: the step runs this for all worlds, every step.
+        sample = torch.rand(self.env.num_envs, 6, device=self.env.device) * self._span + self._low
+        quat = rot.quat_from_euler_xyz(*sample[:, 3:].unbind(-1))
+        fresh = torch.cat((sample[:, :3], quat), dim=-1)
+        self.command.copy_(torch.where(mask.unsqueeze(-1), fresh, self.command))
+
+    def target_pos_w(self) -> torch.Tensor:
+        """(num_envs, 3) target position in the world."""
+        return self.entity.root_pos_w + rot.quat_apply(self.entity.root_quat_w, self.command[:, :3])
+
+    def target_quat_w(self) -> torch.Tensor:
+        """(num_envs, 4) target orientation in the world."""
+        return rot.quat_mul(self.entity.root_quat_w, self.command[:, 3:])
 
     def target_pose_w(self) -> tuple[torch.Tensor, torch.Tensor]:
-        pos, quat = rot.combine_frame_transforms(
-            self.entity.root_pos_w, self.entity.root_quat_w, self.command[:, :3], self.command[:, 3:]
-        )
-        return pos, quat  # type: ignore[return-value]
+        """Target position and orientation in the world."""
+        return self.target_pos_w(), self.target_quat_w()
 
     def _update_metrics(self) -> None:
-        target_pos, target_quat = self.target_pose_w()
         pos = self.env.sim.xpos[:, self.body_id]
         quat = self.env.sim.xquat[:, self.body_id]
-        self.metrics["position_error"] = (pos - target_pos).norm(dim=-1)
-        self.metrics["orientation_error"] = rot.quat_error_magnitude(quat, target_quat)
+        self.metrics["position_error"] = (pos - self.target_pos_w()).norm(dim=-1)
+        self.metrics["orientation_error"] = rot.quat_error_magnitude(quat, self.target_quat_w())

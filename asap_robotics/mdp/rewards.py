@@ -20,16 +20,10 @@ __all__ = [
 ]
 
 
-def _body_and_target(env: Env, command: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    cmd = env.commands[command]
-    target_pos, target_quat = cmd.target_pose_w()
-    return env.sim.xpos[:, cmd.body_id], env.sim.xquat[:, cmd.body_id], target_pos, target_quat
-
-
 def position_command_error(env: Env, command: str) -> torch.Tensor:
     """Distance (m) between the commanded body and its target position."""
-    pos, _, target, _ = _body_and_target(env, command)
-    return (pos - target).norm(dim=-1)
+    cmd = env.commands[command]
+    return (env.sim.xpos[:, cmd.body_id] - cmd.target_pos_w()).norm(dim=-1)
 
 
 def position_command_error_tanh(env: Env, command: str, std: float) -> torch.Tensor:
@@ -39,8 +33,8 @@ def position_command_error_tanh(env: Env, command: str, std: float) -> torch.Ten
 
 def orientation_command_error(env: Env, command: str) -> torch.Tensor:
     """Rotation angle (rad) between the commanded body and its target orientation."""
-    _, quat, _, target = _body_and_target(env, command)
-    return rot.quat_error_magnitude(quat, target)
+    cmd = env.commands[command]
+    return rot.quat_error_magnitude(env.sim.xquat[:, cmd.body_id], cmd.target_quat_w())
 
 
 def action_rate_l2(env: Env) -> torch.Tensor:
