@@ -42,6 +42,7 @@ class Env(VecEnv):
         play: bool = False,
         observation_noise: bool | None = None,
         capture_step: bool | None = None,
+        compile_step: bool | None = None,
     ) -> None:
         """Build the simulation and all terms, run start-up events and reset every world.
 
@@ -57,6 +58,10 @@ class Env(VecEnv):
                 reads ``ASAP_ROBOTICS_STEP_GRAPH=1``. Off by default: its first GPU trial failed (see
                 ``Simulation.torch_graph_capture``) and the fix has not yet run on a GPU; the physics
                 substeps are one Warp graph either way.
+            compile_step: Run the torch part of the step (actions, terms, resets, observations) through
+                ``torch.compile``, which fuses its ~200 small kernels into a few; the Warp calls stay
+                as they are. ``None`` reads ``ASAP_ROBOTICS_COMPILE_STEP=1``. Its first call compiles
+                (tens of seconds).
         """
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
@@ -117,12 +122,14 @@ class Env(VecEnv):
         }
 
         # Episode statistics, accumulated on the device and reported every log_interval_steps.
-        self.episode_sums = {name: torch.zeros(num_envs, device=self.device) for name in cfg.rewards}
+        # One tensor per statistic, a column per term: the step touches each with a few kernels, not a few
+        # per term.
+        self._episode_sums = torch.zeros(num_envs, len(cfg.rewards), device=self.device)
+        self.episode_sums = {name: self._episode_sums[:, i] for i, name in enumerate(cfg.rewards)}
         self._finished = torch.zeros((), device=self.device)
-        self._finished_reward = {name: torch.zeros((), device=self.device) for name in cfg.rewards}
-        self._finished_by = {
-            name: torch.zeros((), device=self.device) for name in [*cfg.terminations, "non_finite"]
-        }
+        self._finished_reward = torch.zeros(len(cfg.rewards), device=self.device)
+        self._termination_names = ["non_finite", *cfg.terminations]
+        self._finished_by = torch.zeros(len(self._termination_names), device=self.device)
         self.non_finite_resets = torch.zeros((), dtype=torch.long, device=self.device)
 
         all_worlds = torch.ones(num_envs, dtype=torch.bool, device=self.device)
@@ -142,13 +149,23 @@ class Env(VecEnv):
         self._dones = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         self._time_outs = torch.zeros_like(self._dones)
         self.obs = self._compute_observations()
+        # The step writes the observation buffers through this plain dict (torch.compile traces it;
+        # a TensorDict it would not).
+        self._obs_buffers = {name: self.obs[name] for name in cfg.observations}
         on_cuda = torch.device(self.device).type == "cuda"
         if capture_step is None:
             capture_step = os.environ.get("ASAP_ROBOTICS_STEP_GRAPH", "0") == "1"
         self.capture_step = capture_step and on_cuda
         self._step_graph: torch.cuda.CUDAGraph | None = None
         self._step_graph_key: tuple[float, ...] = ()
-        self._eager_steps_before_capture = 2  # warm-up: lazy initializations must not happen in a capture
+        # Warm-up: lazy initializations (and a compiled step's compilation) must not happen in a capture.
+        self._eager_steps_before_capture = 2
+        if compile_step is None:
+            compile_step = os.environ.get("ASAP_ROBOTICS_COMPILE_STEP", "0") == "1"
+        self.compile_step = compile_step
+        self._run_step_core = (
+            torch.compile(self._step_core, dynamic=False) if compile_step else self._step_core
+        )
 
     # rsl-rl VecEnv -----------------------------------------------------------------------------------
 
@@ -161,11 +178,10 @@ class Env(VecEnv):
         The returned tensors are copies: the env's own buffers are overwritten by the next step.
         """
         self._actions_in.copy_(actions)
-        if self.capture_step and self._eager_steps_before_capture == 0:
-            self._replay_step_graph()
+        if self.capture_step:
+            self._step_from_graph()
         else:
-            self._eager_steps_before_capture = max(self._eager_steps_before_capture - 1, 0)
-            self._step_core()
+            self._run_step_core()
 
         # Host-side progress: the step counter and the curriculum it drives stay out of the graph.
         self.common_step_counter += 1
@@ -176,14 +192,26 @@ class Env(VecEnv):
             extras["log"] = self._flush_log()
         return self.obs.clone(), self._reward.clone(), self._dones.clone(), extras
 
-    def _replay_step_graph(self) -> None:
-        # Reward weights are baked into the graph as constants: record it again when a curriculum changes one.
+    def _step_from_graph(self) -> None:
+        """One step replayed from the recorded graph, recorded after eager steps.
+
+        Reward weights are constants in the graph (and in a compiled step, which recompiles for new ones):
+        when a curriculum changes one, the step runs eagerly once, so that any recompilation happens
+        outside a capture, and is recorded again.
+        """
         key = tuple(self.reward_weights.values())
-        if self._step_graph is None or key != self._step_graph_key:
+        if key != self._step_graph_key:
+            self._step_graph, self._step_graph_key = None, key
+            self._eager_steps_before_capture = max(self._eager_steps_before_capture, 1)
+        if self._step_graph is None and self._eager_steps_before_capture > 0:
+            self._eager_steps_before_capture -= 1
+            self._run_step_core()
+            return
+        if self._step_graph is None:
             graph = torch.cuda.CUDAGraph()
             try:
-                with torch.cuda.graph(graph), self.sim.torch_graph_capture():
-                    self._step_core()
+                with self.sim.torch_graph_capture(graph):
+                    self._run_step_core()
             except Exception as error:
                 # A failed capture leaves torch's CUDA generator in capture mode, so stepping on eagerly
                 # is not safe either (seen on an H100): stop, saying what to do instead.
@@ -192,7 +220,7 @@ class Env(VecEnv):
                     f"recording the env step as a CUDA graph failed ({first_line}); "
                     "run without ASAP_ROBOTICS_STEP_GRAPH=1 (capture_step=False)"
                 ) from error
-            self._step_graph, self._step_graph_key = graph, key
+            self._step_graph = graph
         self._step_graph.replay()
 
     def _step_core(self) -> None:
@@ -221,7 +249,7 @@ class Env(VecEnv):
             command.step(self.step_dt)
         self._apply_interval_events()
         for name, group in self.cfg.observations.items():
-            self.obs[name].copy_(self._compute_group(group))
+            self._obs_buffers[name].copy_(self._compute_group(group))
 
     # Resume support ----------------------------------------------------------------------------------
 
@@ -319,28 +347,29 @@ class Env(VecEnv):
     # Logging -----------------------------------------------------------------------------------------
 
     def _record_finished(self, mask: torch.Tensor) -> None:
-        done = mask.float()
+        done = mask.float().unsqueeze(-1)
         self._finished += done.sum()
-        for name, sums in self.episode_sums.items():
-            self._finished_reward[name] += (sums * done).sum()
-            sums.mul_(1.0 - done)
-        for name, hit in self._last_terms.items():
-            self._finished_by[name] += (hit & mask).float().sum()
+        self._finished_reward += (self._episode_sums * done).sum(0)
+        self._episode_sums.mul_(1.0 - done)
+        if self._last_terms:  # empty before the first step
+            hits = torch.stack([self._last_terms[name] for name in self._termination_names], dim=-1)
+            self._finished_by += (hits & mask.unsqueeze(-1)).sum(0)
 
     def _flush_log(self) -> dict[str, torch.Tensor]:
         """Means over the episodes that finished since the last flush (NaN where none did)."""
         count = self._finished
         nan = torch.full((), float("nan"), device=self.device)
         log: dict[str, torch.Tensor] = {}
-        for name, total in self._finished_reward.items():
-            mean = total / (count.clamp(min=1.0) * self.max_episode_length_s)
+        reward_means = self._finished_reward / (count.clamp(min=1.0) * self.max_episode_length_s)
+        for name, mean in zip(self.cfg.rewards, reward_means, strict=True):
             log[f"Episode_Reward/{name}"] = torch.where(count > 0, mean, nan)
-        for name, total in self._finished_by.items():
-            log[f"Episode_Termination/{name}"] = torch.where(count > 0, total / count.clamp(min=1.0), nan)
+        termination_rates = self._finished_by / count.clamp(min=1.0)
+        for name, rate in zip(self._termination_names, termination_rates, strict=True):
+            log[f"Episode_Termination/{name}"] = torch.where(count > 0, rate, nan)
         for cname, command in self.commands.items():
             for mname, value in command.metrics.items():
                 log[f"Metrics/{cname}/{mname}"] = value.mean()
         log["Sim/non_finite_resets"] = self.non_finite_resets.float()
-        for tensor in [self._finished, *self._finished_reward.values(), *self._finished_by.values()]:
+        for tensor in (self._finished, self._finished_reward, self._finished_by):
             tensor.zero_()
         return log

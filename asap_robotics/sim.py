@@ -147,6 +147,8 @@ class Simulation:
 
         self._graphs: dict[str, wp.Graph] = {}
         self._inside_torch_capture = False
+        self._capture_stream: torch.cuda.Stream | None = None
+        self._external_captures: list[wp.Graph] = []
         self._capture()
 
     # Graph capture -----------------------------------------------------------------------------------
@@ -197,35 +199,48 @@ class Simulation:
                 self._ops[name]()
 
     @contextmanager
-    def torch_graph_capture(self) -> Iterator[None]:
-        """Let the simulation take part in a ``torch.cuda.graph`` capture that is already running.
+    def torch_graph_capture(self, graph: torch.cuda.CUDAGraph) -> Iterator[None]:
+        """Record the torch and Warp work issued inside the block into one ``torch.cuda.CUDAGraph``.
 
-        Warp launches its kernels on torch's capturing stream, inside a Warp capture opened as external,
-        so that the whole env step (torch terms and physics) becomes one CUDA graph.
+        The pattern of Warp's own torch-interop test: a dedicated torch stream that Warp also launches on,
+        entered as Warp's current stream *before* torch begins capturing (so that joining Warp's previous
+        stream happens outside the capture: on an H100, joining it inside invalidated the capture, CUDA
+        error 905), then a Warp capture registered as external, so that Warp's own allocations during
+        the step (MuJoCo-Warp's scratch arrays) become part of the graph.
         """
-        stream = wp.stream_from_torch(torch.cuda.current_stream(self.device))
-        # No event wait on Warp's previous stream: a capturing stream may not depend on uncaptured work
-        # (on an H100 the default sync_enter=True invalidated the capture, CUDA error 905).
-        with wp.ScopedDevice(self.wp_device), wp.ScopedStream(stream, sync_enter=False), _no_gc():
-            wp.capture_begin(stream=stream, external=True, capture_mode=wp.CaptureMode.GLOBAL)
+        if self._capture_stream is None:
+            self._capture_stream = torch.cuda.Stream(device=self.device)
+        torch_stream = self._capture_stream
+        warp_stream = wp.stream_from_torch(torch_stream)
+        with (
+            wp.ScopedDevice(self.wp_device),
+            wp.ScopedStream(warp_stream),
+            _no_gc(),
+            torch.cuda.graph(graph, stream=torch_stream),
+        ):
+            wp.capture_begin(stream=warp_stream, force_module_load=False, external=True)
             self._inside_torch_capture = True
             try:
                 yield
             finally:
                 self._inside_torch_capture = False
-                wp.capture_end(stream=stream)
+                # Warp's record of the capture owns what Warp allocated in it: it lives as long as the graph.
+                self._external_captures.append(wp.capture_end(stream=warp_stream))
 
     # Public operations -------------------------------------------------------------------------------
 
+    @torch.compiler.disable  # Warp launches: opaque to torch.compile, which compiles around them
     def step(self) -> None:
         """Advance every world by ``substeps`` physics steps and refresh the Cartesian frames."""
         self._run("step")
 
+    @torch.compiler.disable  # Warp launches: opaque to torch.compile, which compiles around them
     def reset(self, mask: torch.Tensor) -> None:
         """Return the worlds where ``mask`` is true to the model's defaults (qpos0, zero velocity, ctrl 0)."""
         self.reset_mask.copy_(mask)
         self._run("reset")
 
+    @torch.compiler.disable  # Warp launches: opaque to torch.compile, which compiles around them
     def kinematics(self) -> None:
         """Recompute the Cartesian frames (body and site poses) from the current ``qpos``."""
         self._run("kinematics")
