@@ -4,9 +4,14 @@ For each task and world count it measures, on one device:
 
 (a) raw physics: ``decimation`` MuJoCo-Warp steps of the task's model, recorded as one graph — the limit;
 (b) the full env step (physics × decimation + actions, observations, rewards, terminations, resets),
-    with the whole step recorded as one CUDA graph and, for comparison, eagerly;
+    eagerly and, with ``--step-graph``, recorded as one CUDA graph; ``--compile-step`` runs the step's
+    torch part through ``torch.compile`` (either mode is first checked against the eager step);
 (c) policy inference: one rollout ``act`` (actor + critic + sampling) and the deterministic actor alone;
-(d) one PPO and one ASAP update (the task's epochs and mini-batches) on a real rollout.
+(d) one update per iteration (the task's epochs and mini-batches) on a real rollout: rsl-rl's PPO, the
+    same PPO through SmoothPPO's loop with no smoothness term, and ASAP.
+
+On CUDA it also counts the host synchronizations torch reports during an eager env step and a rollout
+step, and splits the GPU time of an eager step into Warp (physics) and torch kernels.
 
 It prints a table and writes JSON. Throughputs count env steps (one env step = ``decimation`` physics
 steps of one world); ``env/raw`` is the full env step's throughput over the raw physics'.
@@ -19,6 +24,7 @@ import json
 import os
 import platform
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -31,6 +37,7 @@ from asap_robotics.env import Env
 from asap_robotics.files import write_json
 from asap_robotics.rl.config import train_cfg
 from asap_robotics.rl.runner import Runner
+from asap_robotics.rl.smooth_ppo import SmoothPPO
 from asap_robotics.sim import resolve_device
 
 
@@ -101,13 +108,97 @@ def inference_ms(runner: Runner, repeats: int) -> tuple[float, float]:
     return 1e3 * act, 1e3 * actor
 
 
+def step_difference(
+    task: str, num_envs: int, device: str, steps: int = 50, **variant: bool
+) -> dict[str, float]:
+    """Largest difference between an eager env and one built with ``variant`` options, same actions.
+
+    Both are play envs (no observation noise) from the same seed, stepped for fewer steps than the first
+    command resample or time-out: the random draws of a step are then all masked out, so the two must
+    agree up to float rounding however their random streams differ.
+    """
+    spec = tasks.get(task)
+    envs = [
+        Env(spec.env_config(play=True), num_envs, device=device, seed=0, play=True, **options)
+        for options in ({"capture_step": False, "compile_step": False}, variant)
+    ]
+    generator = torch.Generator().manual_seed(0)
+    obs_diff = reward_diff = 0.0
+    for _ in range(steps):
+        actions = torch.randn(num_envs, envs[0].num_actions, generator=generator).to(envs[0].device)
+        (obs_a, reward_a, *_), (obs_b, reward_b, *_) = (env.step(actions) for env in envs)
+        for group, value in obs_a.items():
+            obs_diff = max(obs_diff, (value - obs_b[group]).abs().max().item())
+        reward_diff = max(reward_diff, (reward_a - reward_b).abs().max().item())
+    return {"max_obs_diff": obs_diff, "max_reward_diff": reward_diff, "steps": steps}
+
+
+def host_syncs(fn: Callable[[], Any], device: str) -> int:
+    """How many synchronizing CUDA operations torch reports while ``fn`` runs (0 on the CPU)."""
+    if not device.startswith("cuda"):
+        return 0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        torch.cuda.set_sync_debug_mode("warn")
+        try:
+            fn()
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+    return sum("synchroniz" in str(w.message) for w in caught)
+
+
+def gpu_time_split(env: Env, steps: int = 10) -> dict[str, float]:
+    """GPU milliseconds per eager env step in Warp kernels (physics, resets, kinematics) and torch kernels."""
+    actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+    env.step(actions)
+    torch.cuda.synchronize(env.device)
+    activities = [torch.profiler.ProfilerActivity.CPU, torch.profiler.ProfilerActivity.CUDA]
+    with torch.profiler.profile(activities=activities) as profile:
+        for _ in range(steps):
+            env.step(actions)
+        torch.cuda.synchronize(env.device)
+    warp_us = torch_us = 0.0
+    kernels = 0
+    for event in profile.events():
+        if event.device_type != torch.autograd.DeviceType.CUDA:
+            continue
+        kernels += 1
+        # Warp names its kernels <name>_cuda_kernel_forward (backward for adjoints)
+        if "_cuda_kernel_" in event.name:
+            warp_us += event.time_range.elapsed_us()
+        else:
+            torch_us += event.time_range.elapsed_us()
+    return {
+        "warp_gpu_ms": warp_us / steps / 1e3,
+        "torch_gpu_ms": torch_us / steps / 1e3,
+        "kernels_per_step": kernels / steps,
+    }
+
+
 def bench_task(
-    task: str, num_envs: int, device: str, repeats: int, step_graph: bool = False
+    task: str,
+    num_envs: int,
+    device: str,
+    repeats: int,
+    step_graph: bool = False,
+    compile_step: bool = False,
 ) -> dict[str, Any]:
     spec = tasks.get(task)
     agent = spec.agent_config()
-    env = Env(spec.env_config(play=False), num_envs, device=device, seed=0, capture_step=step_graph)
-    row: dict[str, Any] = {"task": task, "num_envs": num_envs, "decimation": env.cfg.sim.decimation}
+    env = Env(
+        spec.env_config(play=False),
+        num_envs,
+        device=device,
+        seed=0,
+        capture_step=step_graph,
+        compile_step=compile_step,
+    )
+    row: dict[str, Any] = {
+        "task": task,
+        "num_envs": num_envs,
+        "decimation": env.cfg.sim.decimation,
+        "compile_step": compile_step,
+    }
 
     raw = raw_physics_seconds(env, repeats)
     row["raw_env_steps_per_s"] = num_envs / raw
@@ -137,17 +228,41 @@ def bench_task(
         "reset_pipeline": 1e3 * reset,
         "eager_step": 1e3 * num_envs / row["eager_env_steps_per_s"],
     }
+    if env.device.startswith("cuda"):
+        try:
+            row["profile_ms"].update(gpu_time_split(env))
+        except Exception as error:  # the profile explains the figures; it must not cost them
+            row["profile_ms"]["error"] = repr(error)[:300]
+        row["host_syncs_per_env_step"] = host_syncs(lambda: env.step(torch.randn_like(actions)), env.device)
     env.capture_step = captured
 
-    for algo in ("ppo", "asap"):
+    # PPO as rsl-rl ships it; the same PPO through SmoothPPO's update loop (no smoothness term), which
+    # isolates what ASAP's terms cost; ASAP.
+    variants = {"ppo": ("ppo", None), "ppo_same_loop": ("ppo", SmoothPPO), "asap": ("asap", None)}
+    for name, (algo, algorithm_class) in variants.items():
         cfg = train_cfg(agent, algo)
         cfg["task"] = task
+        if algorithm_class is not None:
+            cfg["algorithm"]["class_name"] = f"{algorithm_class.__module__}:{algorithm_class.__name__}"
         runner = Runner(env, cfg, log_dir=None, device=env.device)
-        if algo == "ppo":
+        if name == "ppo":
             row["act_ms"], row["actor_ms"] = inference_ms(runner, repeats)
-        row[f"{algo}_update_ms"] = 1e3 * update_seconds(runner, max(2, repeats // 20))
+        if name == "asap":
+            row["host_syncs_per_rollout_step"] = host_syncs(lambda r=runner: rollout_step(r), env.device)
+        row[f"{name}_update_ms"] = 1e3 * update_seconds(runner, max(2, repeats // 20))
     row["asap_over_ppo_update"] = row["asap_update_ms"] / row["ppo_update_ms"]
+    row["asap_over_same_loop_update"] = row["asap_update_ms"] / row["ppo_same_loop_update_ms"]
     return row
+
+
+def rollout_step(runner: Runner) -> None:
+    """One step of rsl-rl's collection loop: act, env step, record (what runs num_steps_per_env times)."""
+    with torch.inference_mode():
+        obs = runner.env.get_observations()
+        actions = runner.alg.act(obs)
+        obs, rewards, dones, extras = runner.env.step(actions)
+        runner.alg.process_env_step(obs, rewards, dones, extras)
+        runner.logger.process_env_step(rewards, dones, extras)
 
 
 def device_name(device: str) -> str:
@@ -159,15 +274,16 @@ def device_name(device: str) -> str:
 def format_table(rows: list[dict[str, Any]]) -> str:
     head = (
         "| task | envs | raw physics (env steps/s) | env step (steps/s) | env/raw | eager env (steps/s) "
-        "| act (ms) | PPO update (ms) | ASAP update (ms) | ASAP/PPO |"
+        "| act (ms) | PPO update (ms) | ASAP update (ms) | ASAP/PPO | ASAP/same-loop PPO |"
     )
-    lines = [head, "|" + "---|" * 10]
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
         lines.append(
             f"| {r['task']} | {r['num_envs']} | {r['raw_env_steps_per_s']:,.0f} "
             f"| {r['env_steps_per_s']:,.0f} "
             f"| {r['env_over_raw']:.2f} | {r['eager_env_steps_per_s']:,.0f} | {r['act_ms']:.2f} "
-            f"| {r['ppo_update_ms']:.1f} | {r['asap_update_ms']:.1f} | {r['asap_over_ppo_update']:.2f} |"
+            f"| {r['ppo_update_ms']:.1f} | {r['asap_update_ms']:.1f} | {r['asap_over_ppo_update']:.2f} "
+            f"| {r['asap_over_same_loop_update']:.2f} |"
         )
     return "\n".join(lines)
 
@@ -187,27 +303,37 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--step-graph", action="store_true", help="also time the env step recorded as one CUDA graph"
     )
+    p.add_argument(
+        "--compile-step", action="store_true", help="run the step's torch part through torch.compile"
+    )
     args = p.parse_args(argv)
     device = resolve_device(args.device)
     on_gpu = device.startswith("cuda")
     sizes = args.num_envs or ([1024, 4096, 8192, 16384] if on_gpu else [64, 256])
     repeats = args.repeats or (200 if on_gpu else 20)
     rows = []
+    checks: dict[str, Any] = {}
     for task in args.tasks:
         tasks.get(task)
+        if args.step_graph or args.compile_step:
+            # A graph or a compiled step that computes something else is no speed-up: check it first.
+            variant = {"capture_step": args.step_graph, "compile_step": args.compile_step}
+            checks[task] = {**variant, **step_difference(task, min(sizes), device, **variant)}
+            print(json.dumps({"check": task, **checks[task]}), flush=True)
         for n in sizes:
             start = time.time()
-            rows.append(bench_task(task, n, device, repeats, args.step_graph))
+            rows.append(bench_task(task, n, device, repeats, args.step_graph, args.compile_step))
             rows[-1]["wall_s"] = time.time() - start
             print(json.dumps(rows[-1]), flush=True)
             if args.out:  # after every row, so that a run cut short still leaves its measurements
-                write_report(args.out, device, rows)
+                write_report(args.out, device, rows, checks)
     print(f"\ndevice: {device_name(device)}\n\n{format_table(rows)}")
     return 0
 
 
-def write_report(path: str, device: str, rows: list[dict[str, Any]]) -> None:
-    write_json(path, {"device": device_name(device), "rows": rows, "table": format_table(rows)})
+def write_report(path: str, device: str, rows: list[dict[str, Any]], checks: dict[str, Any]) -> None:
+    report = {"device": device_name(device), "checks": checks, "rows": rows, "table": format_table(rows)}
+    write_json(path, report)
 
 
 if __name__ == "__main__":

@@ -1,19 +1,26 @@
 #!/usr/bin/env bash
 # One call on the GPU machine (the device tool), after its wheels are staged in /tmp/site:
+#   bash benchmarks/device_session.sh bench 540     # throughput tables -> $OUT/bench_reach_*.json
 #   bash benchmarks/device_session.sh seeds 450     # reach PPO/ASAP x 3 seeds, 450 s, resumable
-#   bash benchmarks/device_session.sh bench 300     # throughput table -> $OUT/bench_reach.json
 #   bash benchmarks/device_session.sh all 450 90    # both, the seeds first
-# Results come back through $OUT; run folders live in /tmp/reach_seeds while the machine is warm.
+# ASAP_ROBOTICS_STEP_GRAPH=1 / ASAP_ROBOTICS_COMPILE_STEP=1 in the caller's environment reach train.py.
+# Results come back through $OUT; run folders live in /tmp/reach_seeds while the machine is warm, and a
+# first call starts them from the checkpoints committed under results/reach_gpu_h100.
 set -u
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 ASAP_ROBOTICS_ROBOT_DATA=$PWD/.device_robots
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
 python -c "import torch, warp, mujoco, mujoco_warp, rsl_rl, tensordict, tensorboard; print('torch', torch.__version__)"
+python -c "import triton; print('triton', triton.__version__)" || echo "no triton: torch.compile falls back"
 
 seeds() {
   root=/tmp/reach_seeds
   if [ ! -d "$root" ] && [ -f reach_seeds.tar.gz ]; then tar -xzf reach_seeds.tar.gz -C /tmp; fi
+  if [ ! -d "$root" ]; then
+    mkdir -p "$root"
+    for run in results/reach_gpu_h100/*_s*/; do cp -r "$run" "$root/"; rm -rf "$root/$(basename "$run")/eval"; done
+  fi
   python benchmarks/seeds.py --task reach --algos ppo asap --seeds 42 43 44 --root "$root" \
     --budget-s "$1" --grace-s 30 > "$OUT/seeds.log" 2>&1
   # The newest checkpoint of each run is enough to resume and to evaluate.
@@ -23,13 +30,24 @@ seeds() {
 }
 
 bench() {
-  timeout "$1" python -m asap_robotics.bench --num-envs 1024 4096 8192 16384 --repeats 30 \
-    --out "$OUT/bench_reach.json" > "$OUT/bench.log" 2>&1
-  grep -E '^\{|^\||^device' "$OUT/bench.log" | cut -c1-300
+  # Eager and whole-step graph first (the graph checked against the eager step); then the same with the
+  # step's torch part compiled. A capture that fails leaves the process unusable, hence one per variant.
+  start=$SECONDS
+  sizes="1024 4096 8192 16384"
+  graph=--step-graph
+  if ! timeout $(($1 / 2)) python -m asap_robotics.bench $graph --num-envs $sizes --repeats 30 \
+      --out "$OUT/bench_reach_graph.json" > "$OUT/bench_graph.log" 2>&1; then
+    echo "--- step-graph bench failed:"; grep -v "^{" "$OUT/bench_graph.log" | tail -n 8 | cut -c1-400
+    graph=
+  fi
+  timeout $(($1 - (SECONDS - start))) python -m asap_robotics.bench $graph --compile-step --num-envs $sizes \
+    --repeats 30 --out "$OUT/bench_reach_compiled.json" > "$OUT/bench_compiled.log" 2>&1 \
+    || { echo "--- compiled bench failed:"; grep -v "^{" "$OUT/bench_compiled.log" | tail -n 8 | cut -c1-400; }
+  grep -hE '^\{"check|^\||^device' "$OUT"/bench_*.log | cut -c1-400
 }
 
 case "$1" in
   seeds) seeds "${2:-450}" ;;
-  bench) bench "${2:-300}" ;;
+  bench) bench "${2:-540}" ;;
   all) seeds "${2:-450}"; bench "${3:-90}" ;;
 esac
