@@ -23,6 +23,7 @@ import argparse
 import json
 import os
 import platform
+import tempfile
 import time
 import warnings
 from collections.abc import Callable
@@ -31,6 +32,7 @@ from typing import Any
 import mujoco_warp as mjw
 import torch
 import warp as wp
+from torch.utils.tensorboard import SummaryWriter
 
 import tasks
 from asap_robotics.env import Env
@@ -248,7 +250,12 @@ def bench_task(
         if name == "ppo":
             row["act_ms"], row["actor_ms"] = inference_ms(runner, repeats)
         if name == "asap":
-            row["host_syncs_per_rollout_step"] = host_syncs(lambda r=runner: rollout_step(r), env.device)
+            with tempfile.TemporaryDirectory() as logs:
+                # With a writer, as in training: the logger's episode bookkeeping runs only then.
+                runner.logger.writer = SummaryWriter(logs)
+                row["host_syncs_per_rollout_step"] = host_syncs(lambda r=runner: rollout_step(r), env.device)
+                runner.logger.writer.close()
+                runner.logger.writer = None
         row[f"{name}_update_ms"] = 1e3 * update_seconds(runner, max(2, repeats // 20))
     row["asap_over_ppo_update"] = row["asap_update_ms"] / row["ppo_update_ms"]
     row["asap_over_same_loop_update"] = row["asap_update_ms"] / row["ppo_same_loop_update_ms"]
