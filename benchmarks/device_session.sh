@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # One call on the GPU machine (the device tool), after its wheels are staged in /tmp/site:
-#   bash benchmarks/device_session.sh bench 540     # throughput tables -> $OUT/bench_reach_*.json
-#   bash benchmarks/device_session.sh seeds 450     # reach PPO/ASAP x 3 seeds, 450 s, resumable
-#   bash benchmarks/device_session.sh all 450 90    # both, the seeds first
+#   bash benchmarks/device_session.sh bench graph 280     # eager + whole-step graph -> $OUT/bench_reach_graph.json
+#   bash benchmarks/device_session.sh bench compiled 280  # + compiled torch terms -> $OUT/bench_reach_compiled.json
+#   bash benchmarks/device_session.sh seeds 450           # reach PPO/ASAP x 3 seeds, 450 s, resumable
 # ASAP_ROBOTICS_STEP_GRAPH=1 / ASAP_ROBOTICS_COMPILE_STEP=1 in the caller's environment reach train.py.
 # Results come back through $OUT; run folders live in /tmp/reach_seeds while the machine is warm, and a
 # first call starts them from the checkpoints committed under results/reach_gpu_h100.
@@ -30,24 +30,27 @@ seeds() {
 }
 
 bench() {
-  # Eager and whole-step graph first (the graph checked against the eager step); then the same with the
-  # step's torch part compiled. A capture that fails leaves the process unusable, hence one per variant.
-  start=$SECONDS
+  # $1 = graph: eager and whole-step graph (the graph checked against the eager step first);
+  # $1 = compiled: the same with the step's torch part compiled (without the graph if it failed before).
+  # A capture that fails leaves its process unusable, hence one process (and one device call) per variant.
   sizes="1024 4096 8192 16384"
-  graph=--step-graph
-  if ! timeout $(($1 / 2)) python -m asap_robotics.bench $graph --num-envs $sizes --repeats 30 \
-      --out "$OUT/bench_reach_graph.json" > "$OUT/bench_graph.log" 2>&1; then
-    echo "--- step-graph bench failed:"; grep -v "^{" "$OUT/bench_graph.log" | tail -n 8 | cut -c1-400
-    graph=
+  if [ "$1" = graph ]; then
+    if timeout "$2" python -m asap_robotics.bench --step-graph --num-envs $sizes --repeats 30 \
+        --out "$OUT/bench_reach_graph.json" > "$OUT/bench_graph.log" 2>&1; then
+      touch /tmp/step_graph_ok
+    else
+      echo "--- step-graph bench failed:"; grep -v "^{" "$OUT/bench_graph.log" | tail -n 8 | cut -c1-400
+    fi
+  else
+    graph=; [ -f /tmp/step_graph_ok ] && graph=--step-graph
+    timeout "$2" python -m asap_robotics.bench $graph --compile-step --num-envs $sizes --repeats 30 \
+      --out "$OUT/bench_reach_compiled.json" > "$OUT/bench_compiled.log" 2>&1 \
+      || { echo "--- compiled bench failed:"; grep -v "^{" "$OUT/bench_compiled.log" | tail -n 8 | cut -c1-400; }
   fi
-  timeout $(($1 - (SECONDS - start))) python -m asap_robotics.bench $graph --compile-step --num-envs $sizes \
-    --repeats 30 --out "$OUT/bench_reach_compiled.json" > "$OUT/bench_compiled.log" 2>&1 \
-    || { echo "--- compiled bench failed:"; grep -v "^{" "$OUT/bench_compiled.log" | tail -n 8 | cut -c1-400; }
-  grep -hE '^\{"check|^\||^device' "$OUT"/bench_*.log | cut -c1-400
+  grep -hE '^\{"check|^\||^device' "$OUT"/bench_*.log | cut -c1-600
 }
 
 case "$1" in
   seeds) seeds "${2:-450}" ;;
-  bench) bench "${2:-540}" ;;
-  all) seeds "${2:-450}"; bench "${3:-90}" ;;
+  bench) bench "${2:-graph}" "${3:-280}" ;;
 esac
