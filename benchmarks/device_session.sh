@@ -33,7 +33,7 @@ bench() {
   # $1 = graph: eager and whole-step graph (the graph checked against the eager step first);
   # $1 = compiled: the same with the step's torch part compiled (without the graph if it failed before).
   # A capture that fails leaves its process unusable, hence one process (and one device call) per variant.
-  sizes="1024 4096 8192 16384"
+  sizes=${SIZES:-1024 4096 8192 16384}
   if [ "$1" = graph ]; then
     if timeout "$2" python -m asap_robotics.bench --step-graph --num-envs $sizes --repeats 30 \
         --out "$OUT/bench_reach_graph.json" > "$OUT/bench_graph.log" 2>&1; then
