@@ -256,6 +256,7 @@ def bench_task(
                 row["host_syncs_per_rollout_step"] = host_syncs(lambda r=runner: rollout_step(r), env.device)
                 runner.logger.writer.close()
                 runner.logger.writer = None
+            runner.alg.storage.clear()  # the timed updates below start from an empty rollout
         row[f"{name}_update_ms"] = 1e3 * update_seconds(runner, max(2, repeats // 20))
     row["asap_over_ppo_update"] = row["asap_update_ms"] / row["ppo_update_ms"]
     row["asap_over_same_loop_update"] = row["asap_update_ms"] / row["ppo_same_loop_update_ms"]
