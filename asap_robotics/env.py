@@ -16,6 +16,7 @@ device data.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 from typing import Any
@@ -55,13 +56,13 @@ class Env(VecEnv):
             observation_noise: Force the policy group's noise on or off; ``None`` means "not in play".
             capture_step: Record the whole env step (terms and physics) as one CUDA graph and replay it
                 (CUDA only; on the CPU only the physics is replayed, from Warp's recording). ``None``
-                reads ``ASAP_ROBOTICS_STEP_GRAPH=1``. Off by default: its first GPU trial failed (see
-                ``Simulation.torch_graph_capture``) and the fix has not yet run on a GPU; the physics
-                substeps are one Warp graph either way.
+                reads ``ASAP_ROBOTICS_STEP_GRAPH=1``. Off by default: on an H100 it matches the eager step
+                exactly and beats it (1.72M vs 1.37M env steps/s on reach at 4096 worlds), but the compiled
+                step without it is faster still (2.39M; see ``results/bench_reach_h100*.json``).
             compile_step: Run the torch part of the step (actions, terms, resets, observations) through
-                ``torch.compile``, which fuses its ~200 small kernels into a few; the Warp calls stay
-                as they are. ``None`` reads ``ASAP_ROBOTICS_COMPILE_STEP=1``. Its first call compiles
-                (tens of seconds).
+                ``torch.compile``, which fuses its ~200 small kernels into a few; the Warp calls stay as
+                they are. ``None`` reads ``ASAP_ROBOTICS_COMPILE_STEP`` (``1``/``0``); unset, it is on
+                for CUDA devices where Triton is installed. The first step compiles (tens of seconds).
         """
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
@@ -161,7 +162,12 @@ class Env(VecEnv):
         # Warm-up: lazy initializations (and a compiled step's compilation) must not happen in a capture.
         self._eager_steps_before_capture = 2
         if compile_step is None:
-            compile_step = os.environ.get("ASAP_ROBOTICS_COMPILE_STEP", "0") == "1"
+            setting = os.environ.get("ASAP_ROBOTICS_COMPILE_STEP")
+            compile_step = (
+                on_cuda and importlib.util.find_spec("triton") is not None
+                if setting is None
+                else setting == "1"
+            )
         self.compile_step = compile_step
         self._run_step_core = (
             torch.compile(self._step_core, dynamic=False) if compile_step else self._step_core
