@@ -112,20 +112,27 @@ class UniformPoseCommand(Command):
         fresh = torch.cat((sample[:, :3], quat), dim=-1)
         self.command.copy_(torch.where(mask.unsqueeze(-1), fresh, self.command))
 
+    def target_pose_w(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Target position and orientation in the world."""
+        pos, quat = rot.combine_frame_transforms(
+            self.entity.root_pos_w, self.entity.root_quat_w, self.command[:, :3], self.command[:, 3:]
+        )
+        return pos, quat  # type: ignore[return-value]
+
     def target_pos_w(self) -> torch.Tensor:
-        """(num_envs, 3) target position in the world."""
-        return self.entity.root_pos_w + rot.quat_apply(self.entity.root_quat_w, self.command[:, :3])
+        """(num_envs, 3) target position in the world, for terms that need no orientation."""
+        pos, _ = rot.combine_frame_transforms(
+            self.entity.root_pos_w, self.entity.root_quat_w, self.command[:, :3]
+        )
+        return pos
 
     def target_quat_w(self) -> torch.Tensor:
         """(num_envs, 4) target orientation in the world."""
         return rot.quat_mul(self.entity.root_quat_w, self.command[:, 3:])
 
-    def target_pose_w(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Target position and orientation in the world."""
-        return self.target_pos_w(), self.target_quat_w()
-
     def _update_metrics(self) -> None:
+        target_pos, target_quat = self.target_pose_w()
         pos = self.env.sim.xpos[:, self.body_id]
         quat = self.env.sim.xquat[:, self.body_id]
-        self.metrics["position_error"] = (pos - self.target_pos_w()).norm(dim=-1)
-        self.metrics["orientation_error"] = rot.quat_error_magnitude(quat, self.target_quat_w())
+        self.metrics["position_error"] = (pos - target_pos).norm(dim=-1)
+        self.metrics["orientation_error"] = rot.quat_error_magnitude(quat, target_quat)
