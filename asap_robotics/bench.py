@@ -214,8 +214,12 @@ def bench_task(
     env.capture_step = False
     row["eager_env_steps_per_s"] = num_envs / timed(step, env.device, repeats)
     env.capture_step = captured
+    # The warm-up covers the eager steps before the capture and the capture itself, which the timed
+    # loop would otherwise average in.
     row["env_steps_per_s"] = (
-        num_envs / timed(step, env.device, repeats) if captured else row["eager_env_steps_per_s"]
+        num_envs / timed(step, env.device, repeats, warmup=env._eager_steps_before_capture + 3)
+        if captured
+        else row["eager_env_steps_per_s"]
     )
     row["step_graph"] = captured
     row["env_over_raw"] = row["env_steps_per_s"] / row["raw_env_steps_per_s"]

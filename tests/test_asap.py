@@ -179,7 +179,6 @@ def test_caps_terms_by_hand() -> None:
             "t-1": torch.tensor([[0.0, 1.0], [0.0, 0.0], [-5.0, -5.0]]),
             "perturbed": torch.tensor([[1.0, 0.0], [1.0, 2.0], [5.0, 6.0]]),
         },
-        predictions=None,
     )
     terms = caps.smoothness_losses(caps_batch([True, True, False]), actor)
     # temporal: rows 0, 1 -> squared differences (1, 0) and (0, 4), means 0.5 and 2 -> 0.5·1.25; row 2 dropped
@@ -220,7 +219,6 @@ def test_l2c2_similar_state_and_weight_by_hand() -> None:
             "t": torch.tensor([[1.0, 0.0], [0.0, 0.0]]),
             "similar": torch.tensor([[0.0, 0.0], [3.0, 3.0]]),
         },
-        predictions=None,
     )
     expected = (weights[0].item() * 0.5 + weights[1].item() * 9.0) / 2
     assert l2c2.smoothness_losses(batch, actor)["l2c2"].item() == pytest.approx(expected, rel=1e-6)
@@ -418,7 +416,10 @@ def test_neighbours_use_the_actor_normalizer() -> None:
     )
     expected_mean, expected_prediction = alg.actor.mean_and_prediction(previous)
     assert torch.allclose(actor_pass.means["t-1"], expected_mean, atol=1e-6)
-    assert torch.allclose(actor_pass.predictions["t-1"], expected_prediction, atol=1e-6)
+    assert actor_pass.hidden is not None and actor_pass.stacked_means is not None
+    prediction_t1 = alg.actor.predictor(actor_pass.hidden.chunk(3)[1])  # what asap_pass_losses applies
+    assert torch.allclose(prediction_t1, expected_prediction, atol=1e-6)
+    assert torch.equal(actor_pass.stacked_means.chunk(3)[1], actor_pass.means["t-1"])
     assert torch.allclose(actor_pass.means["t"], alg.actor(batch.observations), atol=1e-6)
     raw = alg.actor.mlp(previous["policy"])  # what skipping the normalizer would give
     assert not torch.allclose(actor_pass.means["t-1"], raw, atol=1e-3)
@@ -567,12 +568,47 @@ def test_unsupported_configurations_are_refused() -> None:
 
 def test_loss_arithmetic_is_compiled_on_request_only() -> None:
     """On the CPU the terms run eagerly by default; compile_smoothness=True wraps them in torch.compile."""
-    from asap_robotics.rl.asap import asap_losses
+    from asap_robotics.rl.asap import asap_pass_losses
 
     eager = make_runner("asap").alg
-    assert not eager.compile_smoothness and eager._asap_losses is asap_losses
+    assert not eager.compile_smoothness and not eager._asap_losses.uses_torch_compile
+    assert eager._asap_losses.__wrapped__ is asap_pass_losses
     compiled = make_runner("asap", compile_smoothness=True).alg
-    assert compiled.compile_smoothness and compiled._asap_losses is not asap_losses
+    assert compiled.compile_smoothness and compiled._asap_losses.uses_torch_compile
+
+
+def test_compiled_terms_and_their_sum_match_the_eager_ones() -> None:
+    """The fused region (head, split, terms, λ-weighted sum) gives eager autograd's values and gradients."""
+    eager = make_runner("asap").alg
+    compiled = make_runner("asap", compile_smoothness=True).alg
+    generator = torch.Generator().manual_seed(0)
+    batch, hidden_dim = 16, 8
+    inputs = {
+        "stacked_means": torch.randn(3 * batch, NUM_ACTIONS, generator=generator),
+        "hidden": torch.randn(3 * batch, hidden_dim, generator=generator),
+    }
+    valid_t1 = torch.rand(batch, generator=generator) > 0.2
+    valid_t2 = valid_t1 & (torch.rand(batch, generator=generator) > 0.2)
+    predictor = torch.nn.Linear(hidden_dim, NUM_ACTIONS)
+    results = []
+    for alg in (eager, compiled):
+        leaves = {name: value.clone().requires_grad_() for name, value in inputs.items()}
+        head = copy.deepcopy(predictor)
+        terms = alg._asap_losses(leaves["stacked_means"], leaves["hidden"], head, valid_t1, valid_t2)
+        terms["smoothness"].backward()
+        grads = [leaves["stacked_means"].grad, leaves["hidden"].grad, head.weight.grad, head.bias.grad]
+        results.append((terms, grads))
+    (eager_terms, eager_grads), (compiled_terms, compiled_grads) = results
+    assert compiled.compile_smoothness and compiled._asap_losses.uses_torch_compile
+    assert list(compiled_terms) == ["asap_L_S", "asap_L_P", "asap_L_T", "smoothness"]
+    for name, value in eager_terms.items():
+        assert torch.allclose(compiled_terms[name], value, atol=1e-6), name
+    weights = eager.smoothness_weights
+    expected_sum = sum(weights[name] * eager_terms[name] for name in weights)
+    assert torch.allclose(eager_terms["smoothness"], expected_sum)
+    for eager_grad, compiled_grad in zip(eager_grads, compiled_grads, strict=True):
+        assert eager_grad is not None and eager_grad.abs().sum() > 0
+        assert torch.allclose(compiled_grad, eager_grad, atol=1e-6)
 
 
 def test_algorithm_classes_match_the_config_table() -> None:

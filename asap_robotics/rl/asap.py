@@ -143,6 +143,33 @@ def asap_losses(
     }
 
 
+def asap_pass_losses(
+    stacked_means: torch.Tensor,
+    hidden: torch.Tensor,
+    predictor: torch.nn.Linear,
+    valid_t1: torch.Tensor,
+    valid_t2: torch.Tensor,
+    temporal_form: TemporalForm = "reference",
+    temporal_eps: float = TEMPORAL_EPS,
+) -> dict[str, torch.Tensor]:
+    """:func:`asap_losses` of one actor pass over the rows [s_t; s_{t-1}; s_{t-2}], π_P applied here.
+
+    Taking the pass whole lets one compiled region hold the head, the split into the three states and the
+    terms, forward and backward.
+
+    Args:
+        stacked_means: (3·batch, action_dim) μ(s_t), μ(s_{t-1}), μ(s_{t-2}), one block each.
+        hidden: (3·batch, hidden) the actor's last hidden layer on the same rows.
+        predictor: π_P, the actor's predictor head.
+        valid_t1, valid_t2, temporal_form, temporal_eps: see :func:`asap_losses`.
+    """
+    mean, mean_t1, mean_t2 = stacked_means.chunk(3)
+    prediction_from_t1 = predictor(hidden.chunk(3)[1]).float()
+    return asap_losses(
+        mean, mean_t1, mean_t2, prediction_from_t1, valid_t1, valid_t2, temporal_form, temporal_eps
+    )
+
+
 class ASAP(SmoothPPO):
     """PPO + ASAP's smoothness loss (module docstring); the actor must be a ``PredictorMLPModel``.
 
@@ -181,7 +208,7 @@ class ASAP(SmoothPPO):
         self.temporal_form: TemporalForm = temporal_form
         self.temporal_eps = temporal_eps
         self.smoothness_weights = {"asap_L_S": lambda_s, "asap_L_P": lambda_p, "asap_L_T": lambda_t}
-        self._asap_losses = self.compiled(asap_losses)
+        self._asap_losses = self.compiled(asap_pass_losses)
 
     def neighbour_states(self, batch: RolloutStorage.Batch) -> dict[str, ActorState]:
         """s_{t-1} (for π_P and L_T) and s_{t-2} (for L_T), straight from the stored transition."""
@@ -189,12 +216,12 @@ class ASAP(SmoothPPO):
 
     def smoothness_losses(self, batch: RolloutStorage.Batch, actor: ActorPass) -> dict[str, torch.Tensor]:
         """L_S, L_P and L_T of the mini-batch, each over the rows whose neighbours share s_t's episode."""
-        assert actor.predictions is not None
+        if actor.stacked_means is None or actor.hidden is None:
+            raise ValueError("ASAP needs the whole actor pass: stacked_means and the last hidden layer")
         return self._asap_losses(
-            actor.means["t"],
-            actor.means["t-1"],
-            actor.means["t-2"],
-            actor.predictions["t-1"],
+            actor.stacked_means,
+            actor.hidden,
+            self._raw_actor.predictor,  # type: ignore[arg-type]
             self.previous_valid(batch, 1),
             self.previous_valid(batch, 2),
             self.temporal_form,

@@ -53,6 +53,25 @@ def l2c2_loss(
     return masked_mean(constraint_weight[:, None] * (mean - mean_similar).square(), valid_t1)
 
 
+def l2c2_losses(
+    mean: torch.Tensor, mean_similar: torch.Tensor, constraint_weight: torch.Tensor, valid_t1: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """:func:`l2c2_loss` under its loss-dict name."""
+    return {"l2c2": l2c2_loss(mean, mean_similar, constraint_weight, valid_t1)}
+
+
+def gradcaps_losses(
+    mean: torch.Tensor,
+    mean_t1: torch.Tensor,
+    mean_t2: torch.Tensor,
+    valid_t2: torch.Tensor,
+    form: TemporalForm = "reference",
+    eps: float = TEMPORAL_EPS,
+) -> dict[str, torch.Tensor]:
+    """ASAP's :func:`~asap_robotics.rl.asap.temporal_loss` under Grad-CAPS's loss-dict name."""
+    return {"gradcaps_L_T": temporal_loss(mean, mean_t1, mean_t2, valid_t2, form, eps)}
+
+
 class CAPS(SmoothPPO):
     """PPO + CAPS: temporal and spatial smoothness of the action mean.
 
@@ -150,7 +169,7 @@ class L2C2(SmoothPPO):
         # λ(u) is inside the term; the term's outer weight stays 1.
         self.smoothness_weights = {"l2c2": 1.0}
         self._row_weights: torch.Tensor | None = None
-        self._l2c2_loss = self.compiled(l2c2_loss)
+        self._l2c2_losses = self.compiled(l2c2_losses)
 
     def constraint_weight(self, u_inf_norm: torch.Tensor) -> torch.Tensor:
         """λ(u) = ε·λ_upper / (‖u‖∞ + ε) per row."""
@@ -174,10 +193,9 @@ class L2C2(SmoothPPO):
     def smoothness_losses(self, batch: RolloutStorage.Batch, actor: ActorPass) -> dict[str, torch.Tensor]:
         """λ(u)-weighted mse between μ(s_t) and μ(s̄), over rows whose s_{t-1} shares s_t's episode."""
         assert self._row_weights is not None
-        loss = self._l2c2_loss(
+        return self._l2c2_losses(
             actor.means["t"], actor.means["similar"], self._row_weights, self.previous_valid(batch, 1)
         )
-        return {"l2c2": loss}
 
 
 class GradCAPS(SmoothPPO):
@@ -206,7 +224,7 @@ class GradCAPS(SmoothPPO):
         self.temporal_form: TemporalForm = temporal_form
         self.temporal_eps = temporal_eps
         self.smoothness_weights = {"gradcaps_L_T": lambda_t}
-        self._temporal_loss = self.compiled(temporal_loss)
+        self._gradcaps_losses = self.compiled(gradcaps_losses)
 
     def neighbour_states(self, batch: RolloutStorage.Batch) -> dict[str, ActorState]:
         """s_{t-1} and s_{t-2}."""
@@ -214,7 +232,7 @@ class GradCAPS(SmoothPPO):
 
     def smoothness_losses(self, batch: RolloutStorage.Batch, actor: ActorPass) -> dict[str, torch.Tensor]:
         """L_T over rows whose s_{t-1}, s_{t-2} share s_t's episode."""
-        loss = self._temporal_loss(
+        return self._gradcaps_losses(
             actor.means["t"],
             actor.means["t-1"],
             actor.means["t-2"],
@@ -222,4 +240,3 @@ class GradCAPS(SmoothPPO):
             self.temporal_form,
             self.temporal_eps,
         )
-        return {"gradcaps_L_T": loss}

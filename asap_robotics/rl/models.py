@@ -9,6 +9,8 @@ normalizer, the MLP and the deterministic output: an exported policy carries no 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import torch
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
@@ -49,7 +51,7 @@ class PredictorMLPModel(MLPModel):
             )
         self.predictor = nn.Linear(output_layer.in_features, output_dim)
 
-    def last_hidden(self, obs: TensorDict) -> torch.Tensor:
+    def last_hidden(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Activation of the last hidden layer for the (normalized) actor observations in ``obs``."""
         hidden = self.get_latent(obs)
         # Every layer but the output Linear; slicing rsl-rl's MLP (a Sequential subclass) would rebuild it.
@@ -57,12 +59,17 @@ class PredictorMLPModel(MLPModel):
             hidden = layer(hidden)
         return hidden
 
-    def mlp_output_and_prediction(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
-        """Raw MLP output (what ``forward()`` feeds the distribution) and the prediction, in one pass."""
+    def mlp_output_and_hidden(self, obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw MLP output (what ``forward()`` feeds the distribution) and the last hidden layer below it."""
         hidden = self.last_hidden(obs)
-        return self.mlp[-1](hidden), self.predictor(hidden)
+        return self.mlp[-1](hidden), hidden
 
-    def mean_and_prediction(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+    def mlp_output_and_prediction(self, obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw MLP output (what ``forward()`` feeds the distribution) and the prediction, in one pass."""
+        mlp_output, hidden = self.mlp_output_and_hidden(obs)
+        return mlp_output, self.predictor(hidden)
+
+    def mean_and_prediction(self, obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """Action mean μ(s) (pre-clip, what ``forward()`` returns deterministically) and prediction π_P(s)."""
         mlp_output, prediction = self.mlp_output_and_prediction(obs)
         mean = (

@@ -98,16 +98,32 @@ def masked_mean(values: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     return (values.reshape(values.shape[0], -1).mean(dim=-1) * weights).sum()
 
 
+def weighted_sum(terms: Mapping[str, torch.Tensor], weights: Mapping[str, float]) -> torch.Tensor:
+    """Σ λ·term over ``terms``, each term's λ looked up by name in ``weights``."""
+    weighted = [weights[name] * term for name, term in terms.items()]
+    total = weighted[0]
+    for term in weighted[1:]:
+        total = total + term
+    return total
+
+
 @dataclass
 class ActorPass:
-    """The actor on one mini-batch: μ (and π_P, if the actor has a predictor head) per evaluated state.
+    """The actor on one mini-batch: μ per evaluated state, and what a predictor head reads.
 
-    Keys are ``"t"`` for s_t plus the names returned by :meth:`SmoothPPO.neighbour_states`. Means are the
-    distribution's deterministic output (pre-clip), in float32.
+    Keys of ``means`` are ``"t"`` for s_t plus the names returned by :meth:`SmoothPPO.neighbour_states`,
+    in the order of the rows of the one forward pass. Means are the distribution's deterministic output
+    (pre-clip), in float32.
     """
 
     means: dict[str, torch.Tensor]
-    predictions: dict[str, torch.Tensor] | None
+    """(batch, action_dim) μ per state name: views into ``stacked_means``."""
+    stacked_means: torch.Tensor | None = None
+    """(len(means)·batch, action_dim) all of them, blocks in the order of ``means``: a loss that takes them
+    whole keeps their split (and its backward) inside its own compiled region."""
+    hidden: torch.Tensor | None = None
+    """(len(means)·batch, hidden) the actor's last hidden layer, same rows; only for actors with a predictor
+    head (:class:`~asap_robotics.rl.models.PredictorMLPModel`), whose head the method applies itself."""
 
 
 class SmoothPPO(PPO):
@@ -177,38 +193,57 @@ class SmoothPPO(PPO):
         return {}
 
     def smoothness_losses(self, batch: RolloutStorage.Batch, actor: ActorPass) -> dict[str, torch.Tensor]:
-        """Unweighted smoothness terms by name; ``smoothness_weights`` gives their λ (none for plain PPO)."""
+        """Unweighted smoothness terms by name; ``smoothness_weights`` gives their λ (none for plain PPO).
+
+        The dict may also hold their weighted sum under ``"smoothness"`` (what :meth:`compiled` adds);
+        where it does not, the update computes it.
+        """
         return {}
 
     # ---------------------------------------------------------------------------------------------------
     # Helpers for the methods
     # ---------------------------------------------------------------------------------------------------
 
-    def compiled(self, loss_function: Callable[P, R]) -> Callable[P, R]:
-        """``loss_function`` (pure tensor arithmetic) fused by ``torch.compile`` if ``compile_smoothness``.
+    def compiled(
+        self, loss_function: Callable[P, dict[str, torch.Tensor]]
+    ) -> Callable[P, dict[str, torch.Tensor]]:
+        """``loss_function``'s named terms plus their λ-weighted sum under ``"smoothness"``, in one function.
 
-        Where compiling fails (no working compiler toolchain), a warning says so and the function runs
-        eagerly: same numbers, more kernels.
+        ``loss_function`` is pure tensor arithmetic returning unweighted terms by name; the weights are
+        read from ``smoothness_weights`` at each call. With ``compile_smoothness`` the terms and their
+        weighting are fused by ``torch.compile`` into one region (forward and backward), which on a GPU
+        costs fewer launches than the terms one by one; a changed λ recompiles. Where compiling fails (no
+        working compiler toolchain), a warning says so and the function runs eagerly: same numbers, more
+        kernels. The returned function's ``uses_torch_compile`` tells which.
         """
-        if not self.compile_smoothness:
-            return loss_function
-        fused: Callable[P, R] = torch.compile(loss_function, dynamic=False)  # type: ignore[assignment]
 
         @functools.wraps(loss_function)
-        def fused_or_eager(*args: P.args, **kwargs: P.kwargs) -> R:
+        def with_weighted_sum(*args: P.args, **kwargs: P.kwargs) -> dict[str, torch.Tensor]:
+            terms = loss_function(*args, **kwargs)
+            return {**terms, "smoothness": weighted_sum(terms, self.smoothness_weights)}
+
+        if not self.compile_smoothness:
+            with_weighted_sum.uses_torch_compile = False  # type: ignore[attr-defined]
+            return with_weighted_sum
+        fused: Callable[P, dict[str, torch.Tensor]] = torch.compile(with_weighted_sum, dynamic=False)  # type: ignore[assignment]
+
+        @functools.wraps(loss_function)
+        def fused_or_eager(*args: P.args, **kwargs: P.kwargs) -> dict[str, torch.Tensor]:
             nonlocal fused
             try:
                 return fused(*args, **kwargs)
             except Exception as error:  # an error of the function itself comes back from the eager call
-                if fused is loss_function:
+                if fused is with_weighted_sum:
                     raise
                 warnings.warn(
                     f"torch.compile of {loss_function.__name__} failed ({error!r}); it runs eagerly instead",
                     stacklevel=2,
                 )
-                fused = loss_function
-                return loss_function(*args, **kwargs)
+                fused = with_weighted_sum
+                fused_or_eager.uses_torch_compile = False  # type: ignore[attr-defined]
+                return with_weighted_sum(*args, **kwargs)
 
+        fused_or_eager.uses_torch_compile = True  # type: ignore[attr-defined]
         return fused_or_eager
 
     def current_state(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
@@ -309,15 +344,12 @@ class SmoothPPO(PPO):
                 entropy_mean = entropy.mean()
                 loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
 
-                # The method's smoothness terms
+                # The method's smoothness terms and their weighted sum (see compiled())
                 terms = self.smoothness_losses(batch, actor_pass)
                 if terms:
-                    weighted = [self.smoothness_weights[name] * term for name, term in terms.items()]
-                    smoothness = weighted[0]
-                    for term in weighted[1:]:
-                        smoothness = smoothness + term
-                    loss = loss + smoothness
-                    terms["smoothness"] = smoothness
+                    if "smoothness" not in terms:
+                        terms = {**terms, "smoothness": weighted_sum(terms, self.smoothness_weights)}
+                    loss = loss + terms["smoothness"]
 
             self.optimizer.zero_grad()
             loss.backward()
@@ -349,35 +381,33 @@ class SmoothPPO(PPO):
         return dict(zip(logged.keys(), means, strict=True))
 
     def evaluate_actor(self, batch: RolloutStorage.Batch) -> ActorPass:
-        """μ (and π_P) on s_t and every neighbour state, in one forward; sets the distribution from s_t."""
+        """μ on s_t and every neighbour state, in one forward; sets the distribution from s_t."""
         batch_size = batch.observations.batch_size[0]  # type: ignore[union-attr]
         neighbours = self.neighbour_states(batch)
         names = ["t", *neighbours]
         if neighbours:
             current = self.current_state(batch)
-            actor_input = TensorDict(
-                {
-                    group: torch.cat([current[group], *(state[group] for state in neighbours.values())])
-                    for group in self._actor_groups
-                },
-                batch_size=[batch_size * len(names)],
-            )
+            # A plain dict: the actor only looks its groups up, and a TensorDict costs host time to build.
+            actor_input: Mapping[str, torch.Tensor] = {
+                group: torch.cat([current[group], *(state[group] for state in neighbours.values())])
+                for group in self._actor_groups
+            }
         else:
             actor_input = batch.observations  # type: ignore[assignment]
 
-        # The steps of MLPModel.forward (latent -> MLP -> distribution), with the predictor tapped alongside
+        # The steps of MLPModel.forward (latent -> MLP -> distribution), with the last hidden layer kept
+        # for a predictor head
         if isinstance(self._raw_actor, PredictorMLPModel):
-            mlp_output, prediction = self.actor.mlp_output_and_prediction(actor_input)  # type: ignore[operator]
+            mlp_output, hidden = self.actor.mlp_output_and_hidden(actor_input)  # type: ignore[operator]
         else:
-            mlp_output, prediction = self.actor.mlp(self.actor.get_latent(actor_input)), None
+            mlp_output, hidden = self.actor.mlp(self.actor.get_latent(actor_input)), None
         distribution = self.actor.distribution
         distribution.update(mlp_output[:batch_size])  # type: ignore[union-attr]
         means = distribution.deterministic_output(mlp_output).float()  # type: ignore[union-attr]
         return ActorPass(
             means=dict(zip(names, means.split(batch_size), strict=True)),
-            predictions=None
-            if prediction is None
-            else dict(zip(names, prediction.float().split(batch_size), strict=True)),
+            stacked_means=means,
+            hidden=hidden,
         )
 
     def _adapt_learning_rate(

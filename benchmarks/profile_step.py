@@ -1,0 +1,212 @@
+"""Where one env step's GPU time goes: ``python benchmarks/profile_step.py [--task reach] [--num-envs 4096]``.
+
+For the raw physics graph and each way of running the env step (eager, compiled torch terms, whole-step
+CUDA graph, both), it reports the wall time per step and, from torch's profiler, the kernels per step,
+the sum of their durations, and the time the GPU was busy (the union of kernel intervals): a step whose
+wall time is well above its busy time is bound by the host launching work, one whose busy time is well
+above its kernel sum has its kernels waiting on each other. For the graph variants it also times the
+bare ``replay()``, which tells the env wrapper's host cost apart from the graph's.
+
+It also profiles one PPO and one ASAP update (host time per op name, kernels per mini-batch), which says
+where ASAP's extra update time goes. Writes JSON (``--out``). Meant for CUDA; on the CPU it runs
+without the graph variants and with no kernels to count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+import tasks
+from asap_robotics.bench import device_name, raw_physics_seconds, update_seconds
+from asap_robotics.env import Env
+from asap_robotics.files import write_json
+from asap_robotics.rl.config import train_cfg
+from asap_robotics.rl.runner import Runner
+
+
+def _sync() -> None:
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+
+
+def wall_ms(fn: Callable[[], Any], repeats: int, warmup: int = 5) -> float:
+    for _ in range(warmup):
+        fn()
+    _sync()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    _sync()
+    return 1e3 * (time.perf_counter() - start) / repeats
+
+
+def profiled(fn: Callable[[], Any], calls: int, prepare: Callable[[], Any] | None = None) -> Any:
+    """torch's profile (host and CUDA) of ``calls`` calls of ``fn``, after one unprofiled call.
+
+    ``prepare`` (for an update: a fresh rollout) runs before each call of ``fn``, outside the profile;
+    with it, ``calls`` must be 1.
+    """
+    if prepare is not None and calls != 1:
+        raise ValueError("profiled(prepare=...) takes calls=1")
+    if prepare is not None:
+        prepare()
+    fn()  # lazy initializations and compilations stay out of the profile
+    if prepare is not None:
+        prepare()
+    _sync()
+    activities = [torch.profiler.ProfilerActivity.CPU, torch.profiler.ProfilerActivity.CUDA]
+    with torch.profiler.profile(activities=activities) as profile:
+        for _ in range(calls):
+            fn()
+        _sync()
+    return profile
+
+
+def gpu_summary(profile: Any, calls: int, top: int = 12) -> dict[str, Any]:
+    """Kernels per call, their summed duration and the GPU's busy time per call, and the costliest kernels."""
+    intervals = []
+    by_name: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])
+    host_ops = 0
+    for event in profile.events():
+        if event.device_type == torch.autograd.DeviceType.CUDA:
+            start, end = event.time_range.start, event.time_range.end
+            intervals.append((start, end))
+            entry = by_name[event.name[:90]]
+            entry[0] += 1
+            entry[1] += end - start
+        elif event.cpu_parent is None and event.name.startswith("aten::"):
+            host_ops += 1
+    intervals.sort()
+    busy = 0.0
+    reach = float("-inf")
+    for start, end in intervals:
+        if end > reach:
+            busy += end - max(start, reach)
+            reach = end
+    span = intervals[-1][1] - intervals[0][0] if intervals else 0.0
+    costliest = sorted(by_name.items(), key=lambda item: -item[1][1])[:top]
+    return {
+        "kernels_per_call": len(intervals) / calls,
+        "kernel_sum_ms": sum(e - s for s, e in intervals) / calls / 1e3,
+        "busy_ms": busy / calls / 1e3,
+        "span_ms": span / calls / 1e3,
+        "top_level_aten_ops_per_call": host_ops / calls,
+        "costliest_kernels": [
+            {"name": name, "per_call": count / calls, "us_per_call": total / calls}
+            for name, (count, total) in costliest
+        ],
+    }
+
+
+def gpu_profile(fn: Callable[[], Any], calls: int, top: int = 12) -> dict[str, Any]:
+    return gpu_summary(profiled(fn, calls), calls, top)
+
+
+def host_summary(profile: Any, top: int = 25) -> list[dict[str, Any]]:
+    """Host-side self time per op name."""
+    rows = sorted(profile.key_averages(), key=lambda row: -row.self_cpu_time_total)[:top]
+    return [{"name": r.key[:90], "calls": r.count, "self_us": r.self_cpu_time_total} for r in rows]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default="reach")
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--repeats", type=int, default=200)
+    p.add_argument("--skip-updates", action="store_true")
+    p.add_argument("--out", help="JSON file to write")
+    args = p.parse_args(argv)
+    # On the CPU (a smoke test of this script) there are no kernels to count and no step graph.
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    spec = tasks.get(args.task)
+    n = args.num_envs
+    report: dict[str, Any] = {"device": device_name(device), "task": args.task, "num_envs": n}
+
+    def save() -> None:
+        print(json.dumps(report)[-3000:], flush=True)
+        if args.out:
+            write_json(args.out, report)
+
+    envs = {
+        compiled: Env(spec.env_config(play=False), n, device=device, seed=0, compile_step=compiled)
+        for compiled in (False, True)
+    }
+    env = envs[False]
+    raw_s = raw_physics_seconds(env, args.repeats)
+    report["raw"] = {"wall_ms": 1e3 * raw_s}
+    sim = env.sim
+    import mujoco_warp as mjw
+    import warp as wp
+
+    with wp.ScopedDevice(sim.wp_device):
+        with wp.ScopedCapture() as capture:
+            for _ in range(sim.substeps):
+                mjw.step(sim.wp_model, sim.wp_data)
+        raw_graph = capture.graph
+        report["raw"].update(gpu_profile(lambda: wp.capture_launch(raw_graph), 10))
+    save()
+
+    actions = torch.zeros(n, env.num_actions, device=device)
+    for compiled, env in envs.items():
+        for graph in (False, True) if device == "cuda" else (False,):
+            name = ("graph_" if graph else "") + ("compiled" if compiled else "eager")
+            env.capture_step = graph
+
+            def step(env: Env = env) -> None:
+                env.step(torch.randn_like(actions))
+
+            try:
+                row: dict[str, Any] = {"wall_ms": wall_ms(step, args.repeats)}
+                row.update(gpu_profile(step, 10))
+                if graph and env._step_graph is not None:
+                    replay = env._step_graph.replay
+                    row["replay_only_wall_ms"] = wall_ms(replay, args.repeats)
+                    row["replay_only"] = gpu_profile(replay, 10, top=6)
+                row["env_over_raw"] = report["raw"]["wall_ms"] / row["wall_ms"]
+            except Exception as error:
+                row = {"error": repr(error)[:400]}
+            report[name] = row
+            save()
+        env.capture_step = False
+
+    if not args.skip_updates:
+        env = envs[True]
+        for algo in ("ppo", "asap"):
+            cfg = train_cfg(spec.agent_config(), algo)
+            cfg["task"] = args.task
+            runner = Runner(env, cfg, log_dir=None, device=env.device)
+            seconds = update_seconds(runner, 3)
+            updates: dict[str, Any] = {"update_ms": 1e3 * seconds}
+
+            mini_batches = cfg["algorithm"]["num_learning_epochs"] * cfg["algorithm"]["num_mini_batches"]
+            updates["mini_batches"] = mini_batches
+            profile = profiled(runner.alg.update, 1, prepare=lambda r=runner: _fill_rollout(r))
+            updates["host"] = host_summary(profile)
+            updates["gpu"] = gpu_summary(profile, mini_batches)
+            report[f"{algo}_update"] = updates
+            save()
+    return 0
+
+
+def _fill_rollout(runner: Runner) -> None:
+    """A fresh rollout of the runner's length, so that the next ``alg.update()`` has real data."""
+    alg, env = runner.alg, runner.env
+    alg.train_mode()
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(runner.cfg["num_steps_per_env"]):
+            actions = alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
