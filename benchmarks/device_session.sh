@@ -2,6 +2,8 @@
 # One call on the GPU machine (the device tool), after its wheels are staged in /tmp/site:
 #   bash benchmarks/device_session.sh bench graph 280     # eager + whole-step graph -> $OUT/bench_reach_graph.json
 #   bash benchmarks/device_session.sh bench compiled 280  # + compiled torch terms -> $OUT/bench_reach_compiled.json
+#   bash benchmarks/device_session.sh bench both 500      # graph + compiled terms -> $OUT/bench_reach_both.json
+#   bash benchmarks/device_session.sh profile 300         # every step variant at 4096 -> $OUT/profile_reach.json
 #   bash benchmarks/device_session.sh seeds 450           # reach PPO/ASAP x 3 seeds, 450 s, resumable
 # ASAP_ROBOTICS_STEP_GRAPH=1 / ASAP_ROBOTICS_COMPILE_STEP=1 in the caller's environment reach train.py.
 # Results come back through $OUT; run folders live in /tmp/reach_seeds while the machine is warm, and a
@@ -41,6 +43,10 @@ bench() {
     else
       echo "--- step-graph bench failed:"; grep -v "^{" "$OUT/bench_graph.log" | tail -n 8 | cut -c1-400
     fi
+  elif [ "$1" = both ]; then
+    timeout "$2" python -m asap_robotics.bench --step-graph --compile-step --num-envs $sizes --repeats 100 \
+      --out "$OUT/bench_reach_both.json" > "$OUT/bench_both.log" 2>&1 \
+      || { echo "--- bench failed:"; grep -v "^{" "$OUT/bench_both.log" | tail -n 8 | cut -c1-400; }
   else
     graph=; [ -f /tmp/step_graph_ok ] && graph=--step-graph
     timeout "$2" python -m asap_robotics.bench $graph --compile-step --num-envs $sizes --repeats 30 \
@@ -50,7 +56,23 @@ bench() {
   grep -hE '^\{"check|^\||^device' "$OUT"/bench_*.log | cut -c1-600
 }
 
+profile() {
+  timeout "$1" python benchmarks/profile_step.py --num-envs "${SIZES:-4096}" --out "$OUT/profile_reach.json" \
+    > "$OUT/profile.log" 2>&1 || { echo "--- profile failed:"; tail -n 8 "$OUT/profile.log" | cut -c1-400; }
+  python - "$OUT/profile_reach.json" <<'PY'
+import json, sys
+report = json.load(open(sys.argv[1]))
+for name, row in report.items():
+    if isinstance(row, dict) and "wall_ms" in row:
+        keys = ("wall_ms", "busy_ms", "kernel_sum_ms", "kernels_per_call", "replay_only_wall_ms", "env_over_raw")
+        print(name, {k: round(row[k], 3) for k in keys if k in row})
+    elif isinstance(row, dict) and "update_ms" in row:
+        print(name, round(row["update_ms"], 1), {k: v for k, v in row.items() if k.startswith("first_sync")})
+PY
+}
+
 case "$1" in
   seeds) seeds "${2:-450}" ;;
   bench) bench "${2:-graph}" "${3:-280}" ;;
+  profile) profile "${2:-300}" ;;
 esac

@@ -16,15 +16,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
+import traceback
 from collections import defaultdict
 from collections.abc import Callable
 from typing import Any
 
+import mujoco_warp as mjw
 import torch
+import warp as wp
+from torch.utils.tensorboard import SummaryWriter
 
 import tasks
-from asap_robotics.bench import device_name, raw_physics_seconds, update_seconds
+from asap_robotics.bench import device_name, raw_physics_seconds, rollout_step, update_seconds
 from asap_robotics.env import Env
 from asap_robotics.files import write_json
 from asap_robotics.rl.config import train_cfg
@@ -142,9 +147,6 @@ def main(argv: list[str] | None = None) -> int:
     raw_s = raw_physics_seconds(env, args.repeats)
     report["raw"] = {"wall_ms": 1e3 * raw_s}
     sim = env.sim
-    import mujoco_warp as mjw
-    import warp as wp
-
     with wp.ScopedDevice(sim.wp_device):
         with wp.ScopedCapture() as capture:
             for _ in range(sim.substeps):
@@ -190,9 +192,43 @@ def main(argv: list[str] | None = None) -> int:
             profile = profiled(runner.alg.update, 1, prepare=lambda r=runner: _fill_rollout(r))
             updates["host"] = host_summary(profile)
             updates["gpu"] = gpu_summary(profile, mini_batches)
+            if algo == "asap" and device == "cuda":
+                with tempfile.TemporaryDirectory() as logs:
+                    runner.logger.writer = SummaryWriter(logs)  # the logger's bookkeeping runs only then
+                    updates["first_sync_in_rollout_step"] = first_host_sync(lambda r=runner: rollout_step(r))
+                    runner.logger.writer.close()
+                    runner.logger.writer = None
+                runner.alg.storage.clear()
+                updates["first_sync_in_env_step"] = first_host_sync(
+                    lambda: env.step(torch.randn_like(actions))
+                )
             report[f"{algo}_update"] = updates
             save()
     return 0
+
+
+def first_host_sync(fn: Callable[[], Any], warmup: int = 3, calls: int = 3) -> str | None:
+    """Where ``fn`` first makes the host wait for the GPU after ``warmup`` calls: its last frames, or None."""
+    for _ in range(warmup):
+        fn()
+    _sync()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for _ in range(calls):
+            fn()
+    except RuntimeError as error:
+        frames = traceback.extract_tb(error.__traceback__)[-6:]
+        return (
+            str(error).splitlines()[0]
+            + " | "
+            + " <- ".join(
+                f"{frame.filename.rsplit('/', 2)[-1]}:{frame.lineno} {frame.line}"
+                for frame in reversed(frames)
+            )
+        )
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    return None
 
 
 def _fill_rollout(runner: Runner) -> None:
