@@ -57,8 +57,9 @@ class Env(VecEnv):
             capture_step: Record the whole env step (terms and physics) as one CUDA graph and replay it
                 (CUDA only; on the CPU only the physics is replayed, from Warp's recording). ``None``
                 reads ``ASAP_ROBOTICS_STEP_GRAPH=1``. Off by default: on an H100 it matches the eager step
-                exactly and beats it (1.72M vs 1.37M env steps/s on reach at 4096 worlds), but the compiled
-                step without it is faster still (2.39M; see ``results/bench_reach_h100*.json``).
+                exactly and beat it (1.72M vs 1.37M env steps/s on reach at 4096 worlds), but the compiled
+                step without it measured faster still (2.39M; ``results/bench_reach_h100*.json``). Those
+                graph figures include the capture, timed as one of 30 steps, so they are low.
             compile_step: Run the torch part of the step (actions, terms, resets, observations) through
                 ``torch.compile``, which fuses its ~200 small kernels into a few; the Warp calls stay as
                 they are. ``None`` reads ``ASAP_ROBOTICS_COMPILE_STEP`` (``1``/``0``); unset, it is on
