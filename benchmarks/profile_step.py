@@ -35,6 +35,14 @@ from asap_robotics.files import write_json
 from asap_robotics.rl.config import train_cfg
 from asap_robotics.rl.runner import Runner
 
+VARIANTS: dict[str, tuple[bool, bool]] = {
+    # name -> (compiled torch terms, whole-step CUDA graph)
+    "eager": (False, False),
+    "graph_eager": (False, True),
+    "compiled": (True, False),
+    "graph_compiled": (True, True),
+}
+
 
 def _sync() -> None:
     if torch.cuda.is_available():
@@ -126,6 +134,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=4096)
     p.add_argument("--repeats", type=int, default=200)
     p.add_argument("--skip-updates", action="store_true")
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=list(VARIANTS),
+        choices=list(VARIANTS),
+        help="env-step variants to profile (default: all)",
+    )
     p.add_argument("--out", help="JSON file to write")
     args = p.parse_args(argv)
     # On the CPU (a smoke test of this script) there are no kernels to count and no step graph.
@@ -139,11 +154,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.out:
             write_json(args.out, report)
 
+    wanted = [VARIANTS[name] for name in args.variants]
+    if not args.skip_updates:
+        wanted.append((True, False))  # the updates run on the compiled env
     envs = {
         compiled: Env(spec.env_config(play=False), n, device=device, seed=0, compile_step=compiled)
-        for compiled in (False, True)
+        for compiled in sorted({compiled for compiled, _ in wanted})
     }
-    env = envs[False]
+    env = next(iter(envs.values()))
     raw_s = raw_physics_seconds(env, args.repeats)
     report["raw"] = {"wall_ms": 1e3 * raw_s}
     sim = env.sim
@@ -156,27 +174,30 @@ def main(argv: list[str] | None = None) -> int:
     save()
 
     actions = torch.zeros(n, env.num_actions, device=device)
-    for compiled, env in envs.items():
-        for graph in (False, True) if device == "cuda" else (False,):
-            name = ("graph_" if graph else "") + ("compiled" if compiled else "eager")
-            env.capture_step = graph
+    for name in args.variants:
+        compiled, graph = VARIANTS[name]
+        if graph and device != "cuda":
+            continue
+        env = envs[compiled]
+        env.capture_step = graph
 
-            def step(env: Env = env) -> None:
-                env.step(torch.randn_like(actions))
+        def step(env: Env = env) -> None:
+            env.step(torch.randn_like(actions))
 
-            try:
-                row: dict[str, Any] = {"wall_ms": wall_ms(step, args.repeats)}
-                row.update(gpu_profile(step, 10))
-                if graph and env._step_graph is not None:
-                    replay = env._step_graph.replay
-                    row["replay_only_wall_ms"] = wall_ms(replay, args.repeats)
-                    row["replay_only"] = gpu_profile(replay, 10, top=6)
-                row["env_over_raw"] = report["raw"]["wall_ms"] / row["wall_ms"]
-            except Exception as error:
-                row = {"error": repr(error)[:400]}
-            report[name] = row
-            save()
-        env.capture_step = False
+        try:
+            row: dict[str, Any] = {"wall_ms": wall_ms(step, args.repeats)}
+            row.update(gpu_profile(step, 10))
+            if graph and env._step_graph is not None:
+                replay = env._step_graph.replay
+                row["replay_only_wall_ms"] = wall_ms(replay, args.repeats)
+                row["replay_only"] = gpu_profile(replay, 10, top=6)
+            row["env_over_raw"] = report["raw"]["wall_ms"] / row["wall_ms"]
+        except Exception as error:
+            row = {"error": repr(error)[:400]}
+        report[name] = row
+        save()
+    for built in envs.values():
+        built.capture_step = False
 
     if not args.skip_updates:
         env = envs[True]
