@@ -43,7 +43,8 @@ from asap_robotics.rl.smooth_ppo import SmoothPPO
 from asap_robotics.sim import resolve_device
 
 
-def _sync(device: str) -> None:
+def synchronize(device: str) -> None:
+    """Wait for the GPU's queued work on ``device`` (nothing to wait for on the CPU)."""
     if device.startswith("cuda"):
         torch.cuda.synchronize(device)
 
@@ -52,11 +53,11 @@ def timed(fn: Callable[[], Any], device: str, repeats: int, warmup: int = 2) -> 
     """Mean seconds per call of ``fn`` over ``repeats`` calls, after ``warmup`` untimed calls."""
     for _ in range(warmup):
         fn()
-    _sync(device)
+    synchronize(device)
     start = time.perf_counter()
     for _ in range(repeats):
         fn()
-    _sync(device)
+    synchronize(device)
     return (time.perf_counter() - start) / repeats
 
 
@@ -76,23 +77,29 @@ def raw_physics_seconds(env: Env, repeats: int) -> float:
         return timed(lambda: wp.capture_launch(graph), env.device, repeats)
 
 
+def fill_rollout(runner: Runner) -> None:
+    """A fresh real rollout of the runner's length, so that the next ``alg.update()`` has data."""
+    alg, env = runner.alg, runner.env
+    alg.train_mode()
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(runner.cfg["num_steps_per_env"]):
+            actions = alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+
+
 def update_seconds(runner: Runner, repeats: int) -> float:
     """Seconds per ``alg.update()``, each on a fresh real rollout of the runner's length."""
     alg, env = runner.alg, runner.env
-    obs = env.get_observations()
     total = 0.0
-    alg.train_mode()
     for i in range(repeats + 1):
-        with torch.inference_mode():
-            for _ in range(runner.cfg["num_steps_per_env"]):
-                actions = alg.act(obs)
-                obs, rewards, dones, extras = env.step(actions)
-                alg.process_env_step(obs, rewards, dones, extras)
-            alg.compute_returns(obs)
-        _sync(env.device)
+        fill_rollout(runner)
+        synchronize(env.device)
         start = time.perf_counter()
         alg.update()
-        _sync(env.device)
+        synchronize(env.device)
         if i > 0:  # the first update pays for lazy initializations
             total += time.perf_counter() - start
     return total / repeats

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
-import time
 import traceback
 from collections import defaultdict
 from collections.abc import Callable
@@ -29,7 +28,15 @@ import warp as wp
 from torch.utils.tensorboard import SummaryWriter
 
 import tasks
-from asap_robotics.bench import device_name, raw_physics_seconds, rollout_step, update_seconds
+from asap_robotics.bench import (
+    device_name,
+    fill_rollout,
+    raw_physics_seconds,
+    rollout_step,
+    synchronize,
+    timed,
+    update_seconds,
+)
 from asap_robotics.env import Env
 from asap_robotics.files import write_json
 from asap_robotics.rl.config import train_cfg
@@ -44,23 +51,12 @@ VARIANTS: dict[str, tuple[bool, bool]] = {
 }
 
 
-def _sync() -> None:
-    if torch.cuda.is_available():
-        torch.cuda.synchronize()
+def wall_ms(fn: Callable[[], Any], device: str, repeats: int) -> float:
+    """Milliseconds per call; the warm-up also covers a graph variant's eager steps and its capture."""
+    return 1e3 * timed(fn, device, repeats, warmup=5)
 
 
-def wall_ms(fn: Callable[[], Any], repeats: int, warmup: int = 5) -> float:
-    for _ in range(warmup):
-        fn()
-    _sync()
-    start = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    _sync()
-    return 1e3 * (time.perf_counter() - start) / repeats
-
-
-def profiled(fn: Callable[[], Any], calls: int, prepare: Callable[[], Any] | None = None) -> Any:
+def profiled(fn: Callable[[], Any], device: str, calls: int, prepare: Callable[[], Any] | None = None) -> Any:
     """torch's profile (host and CUDA) of ``calls`` calls of ``fn``, after one unprofiled call.
 
     ``prepare`` (for an update: a fresh rollout) runs before each call of ``fn``, outside the profile;
@@ -73,12 +69,12 @@ def profiled(fn: Callable[[], Any], calls: int, prepare: Callable[[], Any] | Non
     fn()  # lazy initializations and compilations stay out of the profile
     if prepare is not None:
         prepare()
-    _sync()
+    synchronize(device)
     activities = [torch.profiler.ProfilerActivity.CPU, torch.profiler.ProfilerActivity.CUDA]
     with torch.profiler.profile(activities=activities) as profile:
         for _ in range(calls):
             fn()
-        _sync()
+        synchronize(device)
     return profile
 
 
@@ -118,8 +114,8 @@ def gpu_summary(profile: Any, calls: int, top: int = 12) -> dict[str, Any]:
     }
 
 
-def gpu_profile(fn: Callable[[], Any], calls: int, top: int = 12) -> dict[str, Any]:
-    return gpu_summary(profiled(fn, calls), calls, top)
+def gpu_profile(fn: Callable[[], Any], device: str, calls: int, top: int = 12) -> dict[str, Any]:
+    return gpu_summary(profiled(fn, device, calls), calls, top)
 
 
 def host_summary(profile: Any, top: int = 25) -> list[dict[str, Any]]:
@@ -170,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
             for _ in range(sim.substeps):
                 mjw.step(sim.wp_model, sim.wp_data)
         raw_graph = capture.graph
-        report["raw"].update(gpu_profile(lambda: wp.capture_launch(raw_graph), 10))
+        report["raw"].update(gpu_profile(lambda: wp.capture_launch(raw_graph), device, 10))
     save()
 
     actions = torch.zeros(n, env.num_actions, device=device)
@@ -185,12 +181,12 @@ def main(argv: list[str] | None = None) -> int:
             env.step(torch.randn_like(actions))
 
         try:
-            row: dict[str, Any] = {"wall_ms": wall_ms(step, args.repeats)}
-            row.update(gpu_profile(step, 10))
+            row: dict[str, Any] = {"wall_ms": wall_ms(step, device, args.repeats)}
+            row.update(gpu_profile(step, device, 10))
             if graph and env._step_graph is not None:
                 replay = env._step_graph.replay
-                row["replay_only_wall_ms"] = wall_ms(replay, args.repeats)
-                row["replay_only"] = gpu_profile(replay, 10, top=6)
+                row["replay_only_wall_ms"] = wall_ms(replay, device, args.repeats)
+                row["replay_only"] = gpu_profile(replay, device, 10, top=6)
             row["env_over_raw"] = report["raw"]["wall_ms"] / row["wall_ms"]
         except Exception as error:
             row = {"error": repr(error)[:400]}
@@ -210,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
 
             mini_batches = cfg["algorithm"]["num_learning_epochs"] * cfg["algorithm"]["num_mini_batches"]
             updates["mini_batches"] = mini_batches
-            profile = profiled(runner.alg.update, 1, prepare=lambda r=runner: _fill_rollout(r))
+            profile = profiled(runner.alg.update, device, 1, prepare=lambda r=runner: fill_rollout(r))
             updates["host"] = host_summary(profile)
             updates["gpu"] = gpu_summary(profile, mini_batches)
             if algo == "asap" and device == "cuda":
@@ -232,7 +228,7 @@ def first_host_sync(fn: Callable[[], Any], warmup: int = 3, calls: int = 3) -> s
     """Where ``fn`` first makes the host wait for the GPU after ``warmup`` calls: its last frames, or None."""
     for _ in range(warmup):
         fn()
-    _sync()
+    torch.cuda.synchronize()
     torch.cuda.set_sync_debug_mode("error")
     try:
         for _ in range(calls):
@@ -250,19 +246,6 @@ def first_host_sync(fn: Callable[[], Any], warmup: int = 3, calls: int = 3) -> s
     finally:
         torch.cuda.set_sync_debug_mode("default")
     return None
-
-
-def _fill_rollout(runner: Runner) -> None:
-    """A fresh rollout of the runner's length, so that the next ``alg.update()`` has real data."""
-    alg, env = runner.alg, runner.env
-    alg.train_mode()
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(runner.cfg["num_steps_per_env"]):
-            actions = alg.act(obs)
-            obs, rewards, dones, extras = env.step(actions)
-            alg.process_env_step(obs, rewards, dones, extras)
-        alg.compute_returns(obs)
 
 
 if __name__ == "__main__":
