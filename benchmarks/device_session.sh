@@ -33,7 +33,8 @@ seeds() {
 
 bench() {
   # $1 = graph: eager and whole-step graph (the graph checked against the eager step first);
-  # $1 = compiled: the same with the step's torch part compiled (without the graph if it failed before).
+  # $1 = compiled: the same with the step's torch part compiled (without the graph if it failed before);
+  # $1 = both: the whole-step graph with compiled terms.
   # A capture that fails leaves its process unusable, hence one process (and one device call) per variant.
   sizes=${SIZES:-1024 4096 8192 16384}
   if [ "$1" = graph ]; then
@@ -43,15 +44,13 @@ bench() {
     else
       echo "--- step-graph bench failed:"; grep -v "^{" "$OUT/bench_graph.log" | tail -n 8 | cut -c1-400
     fi
-  elif [ "$1" = both ]; then
-    timeout "$2" python -m asap_robotics.bench --step-graph --compile-step --num-envs $sizes --repeats 100 \
-      --out "$OUT/bench_reach_both.json" > "$OUT/bench_both.log" 2>&1 \
-      || { echo "--- bench failed:"; grep -v "^{" "$OUT/bench_both.log" | tail -n 8 | cut -c1-400; }
   else
-    graph=; [ -f /tmp/step_graph_ok ] && graph=--step-graph
-    timeout "$2" python -m asap_robotics.bench $graph --compile-step --num-envs $sizes --repeats 30 \
-      --out "$OUT/bench_reach_compiled.json" > "$OUT/bench_compiled.log" 2>&1 \
-      || { echo "--- compiled bench failed:"; grep -v "^{" "$OUT/bench_compiled.log" | tail -n 8 | cut -c1-400; }
+    # compiled: with the whole-step graph if it worked before; both: with it regardless, timed longer
+    graph=; repeats=30
+    if [ "$1" = both ]; then graph=--step-graph; repeats=100; elif [ -f /tmp/step_graph_ok ]; then graph=--step-graph; fi
+    timeout "$2" python -m asap_robotics.bench $graph --compile-step --num-envs $sizes --repeats $repeats \
+      --out "$OUT/bench_reach_$1.json" > "$OUT/bench_$1.log" 2>&1 \
+      || { echo "--- $1 bench failed:"; grep -v "^{" "$OUT/bench_$1.log" | tail -n 8 | cut -c1-400; }
   fi
   grep -hE '^\{"check|^\||^device' "$OUT"/bench_*.log | cut -c1-600
 }
