@@ -184,6 +184,25 @@ def gpu_time_split(env: Env, steps: int = 10) -> dict[str, float]:
     }
 
 
+UPDATE_VARIANTS: dict[str, tuple[str, type[SmoothPPO] | None]] = {
+    # name -> (train.py's --algo, algorithm class instead of the algo's own)
+    "ppo": ("ppo", None),  # PPO as rsl-rl ships it
+    # the same PPO through SmoothPPO's update loop with no smoothness term: isolates what ASAP's terms cost
+    "ppo_same_loop": ("ppo", SmoothPPO),
+    "asap": ("asap", None),
+}
+
+
+def update_variant_cfg(task: str, variant: str) -> dict[str, Any]:
+    """The runner config of ``task`` for one of :data:`UPDATE_VARIANTS`."""
+    algo, algorithm_class = UPDATE_VARIANTS[variant]
+    cfg = train_cfg(tasks.get(task).agent_config(), algo)
+    cfg["task"] = task
+    if algorithm_class is not None:
+        cfg["algorithm"]["class_name"] = f"{algorithm_class.__module__}:{algorithm_class.__name__}"
+    return cfg
+
+
 def bench_task(
     task: str,
     num_envs: int,
@@ -193,7 +212,6 @@ def bench_task(
     compile_step: bool = False,
 ) -> dict[str, Any]:
     spec = tasks.get(task)
-    agent = spec.agent_config()
     env = Env(
         spec.env_config(play=False),
         num_envs,
@@ -249,15 +267,8 @@ def bench_task(
         row["host_syncs_per_env_step"] = host_syncs(lambda: env.step(torch.randn_like(actions)), env.device)
     env.capture_step = captured
 
-    # PPO as rsl-rl ships it; the same PPO through SmoothPPO's update loop (no smoothness term), which
-    # isolates what ASAP's terms cost; ASAP.
-    variants = {"ppo": ("ppo", None), "ppo_same_loop": ("ppo", SmoothPPO), "asap": ("asap", None)}
-    for name, (algo, algorithm_class) in variants.items():
-        cfg = train_cfg(agent, algo)
-        cfg["task"] = task
-        if algorithm_class is not None:
-            cfg["algorithm"]["class_name"] = f"{algorithm_class.__module__}:{algorithm_class.__name__}"
-        runner = Runner(env, cfg, log_dir=None, device=env.device)
+    for name in UPDATE_VARIANTS:
+        runner = Runner(env, update_variant_cfg(task, name), log_dir=None, device=env.device)
         if name == "ppo":
             row["act_ms"], row["actor_ms"] = inference_ms(runner, repeats)
         if name == "asap":

@@ -29,6 +29,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 import tasks
 from asap_robotics.bench import (
+    UPDATE_VARIANTS,
     device_name,
     fill_rollout,
     raw_physics_seconds,
@@ -36,10 +37,10 @@ from asap_robotics.bench import (
     synchronize,
     timed,
     update_seconds,
+    update_variant_cfg,
 )
 from asap_robotics.env import Env
 from asap_robotics.files import write_json
-from asap_robotics.rl.config import train_cfg
 from asap_robotics.rl.runner import Runner
 
 VARIANTS: dict[str, tuple[bool, bool]] = {
@@ -82,7 +83,7 @@ def gpu_summary(profile: Any, calls: int, top: int = 12) -> dict[str, Any]:
     """Kernels per call, their summed duration and the GPU's busy time per call, and the costliest kernels."""
     intervals = []
     by_name: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])
-    host_ops = 0
+    top_level_ops: dict[str, int] = defaultdict(int)
     for event in profile.events():
         if event.device_type == torch.autograd.DeviceType.CUDA:
             start, end = event.time_range.start, event.time_range.end
@@ -91,7 +92,7 @@ def gpu_summary(profile: Any, calls: int, top: int = 12) -> dict[str, Any]:
             entry[0] += 1
             entry[1] += end - start
         elif event.cpu_parent is None and event.name.startswith("aten::"):
-            host_ops += 1
+            top_level_ops[event.name] += 1
     intervals.sort()
     busy = 0.0
     reach = float("-inf")
@@ -106,7 +107,11 @@ def gpu_summary(profile: Any, calls: int, top: int = 12) -> dict[str, Any]:
         "kernel_sum_ms": sum(e - s for s, e in intervals) / calls / 1e3,
         "busy_ms": busy / calls / 1e3,
         "span_ms": span / calls / 1e3,
-        "top_level_aten_ops_per_call": host_ops / calls,
+        "top_level_aten_ops_per_call": sum(top_level_ops.values()) / calls,
+        # What the Python code itself launches: the ops to remove when the host is the bound.
+        "top_level_aten_ops": {
+            name: count / calls for name, count in sorted(top_level_ops.items(), key=lambda item: -item[1])
+        },
         "costliest_kernels": [
             {"name": name, "per_call": count / calls, "us_per_call": total / calls}
             for name, (count, total) in costliest
@@ -197,9 +202,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.skip_updates:
         env = envs[True]
-        for algo in ("ppo", "asap"):
-            cfg = train_cfg(spec.agent_config(), algo)
-            cfg["task"] = args.task
+        for variant in UPDATE_VARIANTS:
+            cfg = update_variant_cfg(args.task, variant)
             runner = Runner(env, cfg, log_dir=None, device=env.device)
             seconds = update_seconds(runner, 3)
             updates: dict[str, Any] = {"update_ms": 1e3 * seconds}
@@ -209,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
             profile = profiled(runner.alg.update, device, 1, prepare=lambda r=runner: fill_rollout(r))
             updates["host"] = host_summary(profile)
             updates["gpu"] = gpu_summary(profile, mini_batches)
-            if algo == "asap" and device == "cuda":
+            if variant == "asap" and device == "cuda":
                 with tempfile.TemporaryDirectory() as logs:
                     runner.logger.writer = SummaryWriter(logs)  # the logger's bookkeeping runs only then
                     updates["first_sync_in_rollout_step"] = first_host_sync(lambda r=runner: rollout_step(r))
@@ -219,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
                 updates["first_sync_in_env_step"] = first_host_sync(
                     lambda: env.step(torch.randn_like(actions))
                 )
-            report[f"{algo}_update"] = updates
+            report[f"{variant}_update"] = updates
             save()
     return 0
 
