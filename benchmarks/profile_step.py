@@ -15,6 +15,7 @@ without the graph variants and with no kernels to count.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import tempfile
 import traceback
@@ -129,6 +130,48 @@ def host_summary(profile: Any, top: int = 25) -> list[dict[str, Any]]:
     return [{"name": r.key[:90], "calls": r.count, "self_us": r.self_cpu_time_total} for r in rows]
 
 
+def host_top_level_us(profile: Any, calls: int, top: int = 30) -> dict[str, dict[str, float]]:
+    """Per name of the events the Python code itself runs (ops, autograd nodes, compiled regions, the
+    optimizer): calls and host microseconds (children included) per call; the rows add up to the host's
+    share of the call."""
+    totals: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])
+    for event in profile.events():
+        if event.cpu_parent is None and event.device_type == torch.autograd.DeviceType.CPU:
+            entry = totals[event.name[:90]]
+            entry[0] += 1
+            entry[1] += event.cpu_time_total
+    ranked = sorted(totals.items(), key=lambda item: -item[1][1])[:top]
+    return {name: {"calls": count / calls, "us": total / calls} for name, (count, total) in ranked}
+
+
+def asap_terms_difference(reference: Any, other: Any, device: str, calls: int = 4) -> dict[str, float]:
+    """Largest differences between two ASAP algorithms' fused loss regions (terms and their gradients) on
+    the same random mini-batch, over ``calls`` calls (a CUDA-graph mode records on one and replays after)."""
+    generator = torch.Generator(device=device).manual_seed(0)
+    batch, hidden_dim, action_dim = 1024, 64, 7
+    stacked = torch.randn(3 * batch, action_dim, device=device, generator=generator)
+    hidden = torch.randn(3 * batch, hidden_dim, device=device, generator=generator)
+    valid_t1 = torch.rand(batch, device=device, generator=generator) > 0.2
+    valid_t2 = valid_t1 & (torch.rand(batch, device=device, generator=generator) > 0.2)
+    head = torch.nn.Linear(hidden_dim, action_dim, device=device)
+    worst = {"terms": 0.0, "gradients": 0.0}
+    for _ in range(calls):
+        results = []
+        for alg in (reference, other):
+            leaves = [stacked.clone().requires_grad_(), hidden.clone().requires_grad_()]
+            predictor = copy.deepcopy(head)
+            terms = alg._asap_losses(*leaves, predictor, valid_t1, valid_t2)
+            terms["smoothness"].backward()
+            grads = [leaves[0].grad, leaves[1].grad, predictor.weight.grad, predictor.bias.grad]
+            results.append(({k: v.detach().clone() for k, v in terms.items()}, grads))
+        (terms_a, grads_a), (terms_b, grads_b) = results
+        for name in terms_a:
+            worst["terms"] = max(worst["terms"], (terms_a[name] - terms_b[name]).abs().max().item())
+        for grad_a, grad_b in zip(grads_a, grads_b, strict=True):
+            worst["gradients"] = max(worst["gradients"], (grad_a - grad_b).abs().max().item())
+    return worst
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="reach")
@@ -202,16 +245,31 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.skip_updates:
         env = envs[True]
-        for variant in UPDATE_VARIANTS:
-            cfg = update_variant_cfg(args.task, variant)
-            runner = Runner(env, cfg, log_dir=None, device=env.device)
-            seconds = update_seconds(runner, 3)
-            updates: dict[str, Any] = {"update_ms": 1e3 * seconds}
+        # On CUDA also ASAP with its fused region replayed from CUDA graphs (compile_mode), checked first.
+        variants = list(UPDATE_VARIANTS) + (["asap_reduce_overhead"] if device == "cuda" else [])
+        runners: dict[str, Runner] = {}
+        for variant in variants:
+            cfg = update_variant_cfg(args.task, variant.removesuffix("_reduce_overhead"))
+            if variant == "asap_reduce_overhead":
+                cfg["algorithm"]["compile_mode"] = "reduce-overhead"
+            runner = runners[variant] = Runner(env, cfg, log_dir=None, device=env.device)
+            updates: dict[str, Any] = {}
+            if variant == "asap_reduce_overhead":
+                try:
+                    updates["difference_to_default_mode"] = asap_terms_difference(
+                        runners["asap"].alg, runner.alg, device
+                    )
+                except Exception as error:
+                    report[f"{variant}_update"] = {"error": repr(error)[:400]}
+                    save()
+                    continue
+            updates["update_ms"] = 1e3 * update_seconds(runner, 3)
 
             mini_batches = cfg["algorithm"]["num_learning_epochs"] * cfg["algorithm"]["num_mini_batches"]
             updates["mini_batches"] = mini_batches
             profile = profiled(runner.alg.update, device, 1, prepare=lambda r=runner: fill_rollout(r))
             updates["host"] = host_summary(profile)
+            updates["host_top_level_us_per_mini_batch"] = host_top_level_us(profile, mini_batches)
             updates["gpu"] = gpu_summary(profile, mini_batches)
             if variant == "asap" and device == "cuda":
                 with tempfile.TemporaryDirectory() as logs:

@@ -136,7 +136,9 @@ class SmoothPPO(PPO):
     :meth:`compiled`); ``None`` (default) means on CUDA devices only. The terms are a few dozen tiny
     element-wise kernels, forward and backward: on a GPU, launching them one by one costs more than the
     PPO update around them can hide, while fused they are a handful; on the CPU compiling would cost more
-    than it saves.
+    than it saves. ``compile_mode`` is ``torch.compile``'s ``mode``: ``"reduce-overhead"`` also replays
+    the fused region, forward and backward, from CUDA graphs, which saves the host the launches of its
+    kernels (CUDA only; ``None`` is torch's default mode).
     """
 
     smoothness_weights: dict[str, float]
@@ -150,6 +152,7 @@ class SmoothPPO(PPO):
         rnd_cfg: dict | None = None,
         symmetry_cfg: dict | None = None,
         compile_smoothness: bool | None = None,
+        compile_mode: str | None = None,
         **ppo_kwargs,
     ) -> None:
         name = type(self).__name__
@@ -163,6 +166,7 @@ class SmoothPPO(PPO):
         if compile_smoothness is None:
             compile_smoothness = torch.device(self.device).type == "cuda"
         self.compile_smoothness = compile_smoothness
+        self.compile_mode = compile_mode
 
         self._actor_groups: list[str] = list(actor.obs_groups)
         stored = set(storage.observations.keys())
@@ -225,7 +229,9 @@ class SmoothPPO(PPO):
         if not self.compile_smoothness:
             with_weighted_sum.uses_torch_compile = False  # type: ignore[attr-defined]
             return with_weighted_sum
-        fused: Callable[P, dict[str, torch.Tensor]] = torch.compile(with_weighted_sum, dynamic=False)  # type: ignore[assignment]
+        fused: Callable[P, dict[str, torch.Tensor]] = torch.compile(
+            with_weighted_sum, dynamic=False, mode=self.compile_mode
+        )  # type: ignore[assignment]
 
         @functools.wraps(loss_function)
         def fused_or_eager(*args: P.args, **kwargs: P.kwargs) -> dict[str, torch.Tensor]:
