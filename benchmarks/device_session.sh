@@ -66,7 +66,10 @@ for name, row in report.items():
         keys = ("wall_ms", "busy_ms", "kernel_sum_ms", "kernels_per_call", "replay_only_wall_ms", "env_over_raw")
         print(name, {k: round(row[k], 3) for k in keys if k in row})
     elif isinstance(row, dict) and "update_ms" in row:
-        print(name, round(row["update_ms"], 1), {k: v for k, v in row.items() if k.startswith("first_sync")})
+        extra = {k: v for k, v in row.items() if k.startswith(("first_sync", "difference"))}
+        print(name, round(row["update_ms"], 1), row["gpu"]["top_level_aten_ops_per_call"], extra)
+    elif isinstance(row, dict) and "error" in row:
+        print(name, row["error"])
 PY
 }
 
