@@ -4,6 +4,7 @@
 #   bash benchmarks/device_session.sh bench compiled 280  # + compiled torch terms -> $OUT/bench_reach_compiled.json
 #   bash benchmarks/device_session.sh bench both 500      # graph + compiled terms -> $OUT/bench_reach_both.json
 #   bash benchmarks/device_session.sh profile 300         # every step variant at 4096 -> $OUT/profile_reach.json
+#                                                         # (VARIANTS="graph_compiled": only that one)
 #   bash benchmarks/device_session.sh seeds 450           # reach PPO/ASAP x 3 seeds, 450 s, resumable
 # ASAP_ROBOTICS_STEP_GRAPH=1 / ASAP_ROBOTICS_COMPILE_STEP=1 in the caller's environment reach train.py.
 # Results come back through $OUT; run folders live in /tmp/reach_seeds while the machine is warm, and a
@@ -56,7 +57,9 @@ bench() {
 }
 
 profile() {
-  timeout "$1" python benchmarks/profile_step.py --num-envs "${SIZES:-4096}" --out "$OUT/profile_reach.json" \
+  # VARIANTS (e.g. "graph_compiled") narrows the env-step variants, for a short call.
+  timeout "$1" python benchmarks/profile_step.py --num-envs "${SIZES:-4096}" ${VARIANTS:+--variants $VARIANTS} \
+    --out "$OUT/profile_reach.json" \
     > "$OUT/profile.log" 2>&1 || { echo "--- profile failed:"; tail -n 8 "$OUT/profile.log" | cut -c1-400; }
   python - "$OUT/profile_reach.json" <<'PY'
 import json, sys
