@@ -577,10 +577,12 @@ def test_loss_arithmetic_is_compiled_on_request_only() -> None:
     assert compiled.compile_smoothness and compiled._asap_losses.uses_torch_compile
 
 
-def test_compiled_terms_and_their_sum_match_the_eager_ones() -> None:
-    """The fused region (head, split, terms, λ-weighted sum) gives eager autograd's values and gradients."""
+@pytest.mark.parametrize("compile_mode", [None, "reduce-overhead"])
+def test_compiled_terms_and_their_sum_match_the_eager_ones(compile_mode: str | None) -> None:
+    """The fused region (head, split, terms, λ-weighted sum) gives eager autograd's values and gradients,
+    in torch.compile's default mode and in the CUDA-graph mode (which on the CPU compiles without graphs)."""
     eager = make_runner("asap").alg
-    compiled = make_runner("asap", compile_smoothness=True).alg
+    compiled = make_runner("asap", compile_smoothness=True, compile_mode=compile_mode).alg
     generator = torch.Generator().manual_seed(0)
     batch, hidden_dim = 16, 8
     inputs = {
@@ -600,6 +602,8 @@ def test_compiled_terms_and_their_sum_match_the_eager_ones() -> None:
         results.append((terms, grads))
     (eager_terms, eager_grads), (compiled_terms, compiled_grads) = results
     assert compiled.compile_smoothness and compiled._asap_losses.uses_torch_compile
+    assert compiled.compile_mode == compile_mode
+    assert compiled.compile_mode == compile_mode
     assert list(compiled_terms) == ["asap_L_S", "asap_L_P", "asap_L_T", "smoothness"]
     for name, value in eager_terms.items():
         assert torch.allclose(compiled_terms[name], value, atol=1e-6), name
