@@ -5,6 +5,7 @@
 #   bash benchmarks/device_session.sh bench both 500      # graph + compiled terms -> $OUT/bench_reach_both.json
 #   bash benchmarks/device_session.sh profile 300         # every step variant at 4096 -> $OUT/profile_reach.json
 #                                                         # (VARIANTS="graph_compiled": only that one)
+#   bash benchmarks/device_session.sh issue5 540          # profile (graph_compiled) then bench both, one call
 #   bash benchmarks/device_session.sh seeds 450           # reach PPO/ASAP x 3 seeds, 450 s, resumable
 # ASAP_ROBOTICS_STEP_GRAPH=1 / ASAP_ROBOTICS_COMPILE_STEP=1 in the caller's environment reach train.py.
 # Results come back through $OUT; run folders live in /tmp/reach_seeds while the machine is warm, and a
@@ -58,7 +59,7 @@ bench() {
 
 profile() {
   # VARIANTS (e.g. "graph_compiled") narrows the env-step variants, for a short call.
-  timeout "$1" python benchmarks/profile_step.py --num-envs "${SIZES:-4096}" ${VARIANTS:+--variants $VARIANTS} \
+  timeout "$1" python benchmarks/profile_step.py --num-envs "$(echo ${SIZES:-4096} | cut -d" " -f1)" ${VARIANTS:+--variants $VARIANTS} \
     --out "$OUT/profile_reach.json" \
     > "$OUT/profile.log" 2>&1 || { echo "--- profile failed:"; tail -n 8 "$OUT/profile.log" | cut -c1-400; }
   python - "$OUT/profile_reach.json" <<'PY'
@@ -76,8 +77,18 @@ for name, row in report.items():
 PY
 }
 
+issue5() {
+  # Issue #5's two figures in one call of $1 s: the profile of the graph + compiled step and of the
+  # updates at 4096 worlds, then the graph + compiled bench, 4096 first. Both write as they go, so what
+  # finishes before the call ends comes back.
+  start=$SECONDS
+  VARIANTS=graph_compiled profile $(($1 * 45 / 100))
+  SIZES=${SIZES:-4096 16384 8192 1024} bench both $(($1 - (SECONDS - start) - 10))
+}
+
 case "$1" in
   seeds) seeds "${2:-450}" ;;
   bench) bench "${2:-graph}" "${3:-280}" ;;
   profile) profile "${2:-300}" ;;
+  issue5) issue5 "${2:-540}" ;;
 esac
