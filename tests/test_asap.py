@@ -603,7 +603,6 @@ def test_compiled_terms_and_their_sum_match_the_eager_ones(compile_mode: str | N
     (eager_terms, eager_grads), (compiled_terms, compiled_grads) = results
     assert compiled.compile_smoothness and compiled._asap_losses.uses_torch_compile
     assert compiled.compile_mode == compile_mode
-    assert compiled.compile_mode == compile_mode
     assert list(compiled_terms) == ["asap_L_S", "asap_L_P", "asap_L_T", "smoothness"]
     for name, value in eager_terms.items():
         assert torch.allclose(compiled_terms[name], value, atol=1e-6), name
