@@ -184,22 +184,20 @@ def gpu_time_split(env: Env, steps: int = 10) -> dict[str, float]:
     }
 
 
-UPDATE_VARIANTS: dict[str, tuple[str, type[SmoothPPO] | None]] = {
-    # name -> (train.py's --algo, algorithm class instead of the algo's own)
-    "ppo": ("ppo", None),  # PPO as rsl-rl ships it
+UPDATE_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    # name -> (train.py's --algo, algorithm config overrides)
+    "ppo": ("ppo", {}),  # PPO as rsl-rl ships it
     # the same PPO through SmoothPPO's update loop with no smoothness term: isolates what ASAP's terms cost
-    "ppo_same_loop": ("ppo", SmoothPPO),
-    "asap": ("asap", None),
+    "ppo_same_loop": ("ppo", {"class_name": f"{SmoothPPO.__module__}:{SmoothPPO.__name__}"}),
+    "asap": ("asap", {}),
 }
 
 
-def update_variant_cfg(task: str, variant: str) -> dict[str, Any]:
-    """The runner config of ``task`` for one of :data:`UPDATE_VARIANTS`."""
-    algo, algorithm_class = UPDATE_VARIANTS[variant]
-    cfg = train_cfg(tasks.get(task).agent_config(), algo)
+def update_variant_cfg(task: str, variant: tuple[str, dict[str, Any]]) -> dict[str, Any]:
+    """The runner config of ``task`` for one ``(algo, overrides)`` of :data:`UPDATE_VARIANTS`."""
+    algo, overrides = variant
+    cfg = train_cfg(tasks.get(task).agent_config(), algo, overrides)
     cfg["task"] = task
-    if algorithm_class is not None:
-        cfg["algorithm"]["class_name"] = f"{algorithm_class.__module__}:{algorithm_class.__name__}"
     return cfg
 
 
@@ -267,8 +265,8 @@ def bench_task(
         row["host_syncs_per_env_step"] = host_syncs(lambda: env.step(torch.randn_like(actions)), env.device)
     env.capture_step = captured
 
-    for name in UPDATE_VARIANTS:
-        runner = Runner(env, update_variant_cfg(task, name), log_dir=None, device=env.device)
+    for name, variant in UPDATE_VARIANTS.items():
+        runner = Runner(env, update_variant_cfg(task, variant), log_dir=None, device=env.device)
         if name == "ppo":
             row["act_ms"], row["actor_ms"] = inference_ms(runner, repeats)
         if name == "asap":

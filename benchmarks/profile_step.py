@@ -246,12 +246,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.skip_updates:
         env = envs[True]
         # On CUDA also ASAP with its fused region replayed from CUDA graphs (compile_mode), checked first.
-        variants = list(UPDATE_VARIANTS) + (["asap_reduce_overhead"] if device == "cuda" else [])
+        variants = dict(UPDATE_VARIANTS)
+        if device == "cuda":
+            variants["asap_reduce_overhead"] = ("asap", {"compile_mode": "reduce-overhead"})
         runners: dict[str, Runner] = {}
-        for variant in variants:
-            cfg = update_variant_cfg(args.task, variant.removesuffix("_reduce_overhead"))
-            if variant == "asap_reduce_overhead":
-                cfg["algorithm"]["compile_mode"] = "reduce-overhead"
+        for variant, algo_and_overrides in variants.items():
+            cfg = update_variant_cfg(args.task, algo_and_overrides)
             runner = runners[variant] = Runner(env, cfg, log_dir=None, device=env.device)
             updates: dict[str, Any] = {}
             if variant == "asap_reduce_overhead":
