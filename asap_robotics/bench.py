@@ -2,7 +2,9 @@
 
 For each task and world count it measures, on one device:
 
-(a) raw physics: ``decimation`` MuJoCo-Warp steps of the task's model, recorded as one graph — the limit;
+(a) raw physics: ``decimation`` MuJoCo-Warp steps of the task's model, recorded as one graph — the limit,
+    replayed from the states the env step leaves under random actions (the solver's iterations depend on
+    the state) and, for reference, back to back from rest;
 (b) the full env step (physics × decimation + actions, observations, rewards, terminations, resets),
     eagerly and, with ``--step-graph``, recorded as one CUDA graph; ``--compile-step`` runs the step's
     torch part through ``torch.compile`` (either mode is first checked against the eager step);
@@ -14,7 +16,8 @@ On CUDA it also counts the host synchronizations torch reports during an eager e
 step, and splits the GPU time of an eager step into Warp (physics) and torch kernels.
 
 It prints a table and writes JSON. Throughputs count env steps (one env step = ``decimation`` physics
-steps of one world); ``env/raw`` is the full env step's throughput over the raw physics'.
+steps of one world); ``env/raw`` is the full env step's throughput over the raw physics' on the env's
+states, ``env/raw at rest`` over the raw physics' at rest.
 """
 
 from __future__ import annotations
@@ -61,8 +64,8 @@ def timed(fn: Callable[[], Any], device: str, repeats: int, warmup: int = 2) -> 
     return (time.perf_counter() - start) / repeats
 
 
-def raw_physics_seconds(env: Env, repeats: int) -> float:
-    """Seconds per ``decimation`` raw MuJoCo-Warp steps of all worlds, replayed from one graph."""
+def record_raw_physics(env: Env) -> wp.Graph:
+    """``decimation`` bare MuJoCo-Warp steps of all the env's worlds, recorded as one graph."""
     sim = env.sim
     with wp.ScopedDevice(sim.wp_device):
 
@@ -73,8 +76,53 @@ def raw_physics_seconds(env: Env, repeats: int) -> float:
         substeps()  # kernels loaded before the capture
         with wp.ScopedCapture() as capture:
             substeps()
-        graph = capture.graph
+    return capture.graph
+
+
+def raw_physics_seconds(env: Env, repeats: int) -> float:
+    """Seconds per replay of the raw physics graph, replayed back to back from the env's current state.
+
+    With nothing changing the controls, the worlds settle and the solver converges in fewer iterations
+    than under a policy's actions: this is the raw physics at rest, an optimistic limit.
+    """
+    graph = record_raw_physics(env)
+    with wp.ScopedDevice(env.sim.wp_device):
         return timed(lambda: wp.capture_launch(graph), env.device, repeats)
+
+
+def raw_physics_on_env_states_seconds(env: Env, repeats: int) -> float:
+    """Seconds per replay of the raw physics graph, each from the state an env step just left.
+
+    The env steps with random actions (as the env-step timing does) and each replay starts where that
+    step ended: the solver meets the env's own states, contacts and controls, so this is the limit the
+    env step can reach. On CUDA, events on torch's stream bracket the replay alone and the replay is
+    queued behind the env step, so neither the step nor a launch gap is counted.
+    """
+    graph = record_raw_physics(env)
+    actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+    on_cuda = env.device.startswith("cuda")
+    with wp.ScopedDevice(env.sim.wp_device):
+        stream = wp.stream_from_torch(torch.cuda.current_stream(env.device)) if on_cuda else None
+        spans: list[tuple[Any, Any]] = []
+        total = 0.0
+        for i in range(repeats + 2):
+            env.step(torch.randn_like(actions))
+            if on_cuda:
+                start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+                start.record()
+                wp.capture_launch(graph, stream=stream)
+                end.record()
+                if i >= 2:  # as timed(): two calls of warm-up
+                    spans.append((start, end))
+            else:
+                begin = time.perf_counter()
+                wp.capture_launch(graph)
+                if i >= 2:
+                    total += time.perf_counter() - begin
+        if on_cuda:
+            synchronize(env.device)
+            total = sum(start.elapsed_time(end) for start, end in spans) / 1e3
+    return total / repeats
 
 
 def fill_rollout(runner: Runner) -> None:
@@ -124,7 +172,8 @@ def step_difference(
 
     Both are play envs (no observation noise) from the same seed, stepped for fewer steps than the first
     command resample or time-out: the random draws of a step are then all masked out, so the two must
-    agree up to float rounding however their random streams differ.
+    agree up to float rounding however their random streams differ. Halfway, both double their reward
+    weights, as a curriculum would: a recorded step graph must then be recorded again.
     """
     spec = tasks.get(task)
     envs = [
@@ -133,7 +182,10 @@ def step_difference(
     ]
     generator = torch.Generator().manual_seed(0)
     obs_diff = reward_diff = 0.0
-    for _ in range(steps):
+    for step in range(steps):
+        if step == steps // 2:
+            for env in envs:
+                env.reward_weights.update({name: 2.0 * w for name, w in env.reward_weights.items()})
         actions = torch.randn(num_envs, envs[0].num_actions, generator=generator).to(envs[0].device)
         (obs_a, reward_a, *_), (obs_b, reward_b, *_) = (env.step(actions) for env in envs)
         for group, value in obs_a.items():
@@ -225,8 +277,7 @@ def bench_task(
         "compile_step": compile_step,
     }
 
-    raw = raw_physics_seconds(env, repeats)
-    row["raw_env_steps_per_s"] = num_envs / raw
+    row["raw_at_rest_env_steps_per_s"] = num_envs / raw_physics_seconds(env, repeats)
 
     actions = torch.zeros(num_envs, env.num_actions, device=env.device)
     captured = env.capture_step
@@ -245,7 +296,9 @@ def bench_task(
         else row["eager_env_steps_per_s"]
     )
     row["step_graph"] = captured
+    row["raw_env_steps_per_s"] = num_envs / raw_physics_on_env_states_seconds(env, repeats)
     row["env_over_raw"] = row["env_steps_per_s"] / row["raw_env_steps_per_s"]
+    row["env_over_raw_at_rest"] = row["env_steps_per_s"] / row["raw_at_rest_env_steps_per_s"]
 
     # Eager profile of the step: where the time goes when it is not one graph.
     env.capture_step = False
@@ -301,15 +354,17 @@ def device_name(device: str) -> str:
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     head = (
-        "| task | envs | raw physics (env steps/s) | env step (steps/s) | env/raw | eager env (steps/s) "
+        "| task | envs | raw physics (env steps/s) | raw at rest | env step (steps/s) | env/raw "
+        "| env/raw at rest | eager env (steps/s) "
         "| act (ms) | PPO update (ms) | ASAP update (ms) | ASAP/PPO | ASAP/same-loop PPO |"
     )
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         lines.append(
             f"| {r['task']} | {r['num_envs']} | {r['raw_env_steps_per_s']:,.0f} "
-            f"| {r['env_steps_per_s']:,.0f} "
-            f"| {r['env_over_raw']:.2f} | {r['eager_env_steps_per_s']:,.0f} | {r['act_ms']:.2f} "
+            f"| {r['raw_at_rest_env_steps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} "
+            f"| {r['env_over_raw']:.2f} | {r['env_over_raw_at_rest']:.2f} "
+            f"| {r['eager_env_steps_per_s']:,.0f} | {r['act_ms']:.2f} "
             f"| {r['ppo_update_ms']:.1f} | {r['asap_update_ms']:.1f} | {r['asap_over_ppo_update']:.2f} "
             f"| {r['asap_over_same_loop_update']:.2f} |"
         )
