@@ -56,10 +56,11 @@ class Env(VecEnv):
             observation_noise: Force the policy group's noise on or off; ``None`` means "not in play".
             capture_step: Record the whole env step (terms and physics) as one CUDA graph and replay it
                 (CUDA only; on the CPU only the physics is replayed, from Warp's recording). ``None``
-                reads ``ASAP_ROBOTICS_STEP_GRAPH=1``. Off by default: on an H100 it matches the eager step
-                exactly and beat it (1.72M vs 1.37M env steps/s on reach at 4096 worlds), but the compiled
-                step without it measured faster still (2.39M; ``results/bench_reach_h100*.json``). Those
-                graph figures include the capture, timed as one of 30 steps, so they are low.
+                reads ``ASAP_ROBOTICS_STEP_GRAPH`` (``1``/``0``); unset, it is on for CUDA devices. The
+                replay matches the eager step, and with the compiled step it is ~2x as fast: 3.36M
+                against 1.61M env steps/s on reach at 4096 worlds on an H200
+                (``results/bench_reach_h200.json``), since without it the host's kernel launches bound
+                the step.
             compile_step: Run the torch part of the step (actions, terms, resets, observations) through
                 ``torch.compile``, which fuses its ~200 small kernels into a few; the Warp calls stay as
                 they are. ``None`` reads ``ASAP_ROBOTICS_COMPILE_STEP`` (``1``/``0``); unset, it is on
@@ -156,7 +157,8 @@ class Env(VecEnv):
         self._obs_buffers = {name: self.obs[name] for name in cfg.observations}
         on_cuda = torch.device(self.device).type == "cuda"
         if capture_step is None:
-            capture_step = os.environ.get("ASAP_ROBOTICS_STEP_GRAPH", "0") == "1"
+            setting = os.environ.get("ASAP_ROBOTICS_STEP_GRAPH")
+            capture_step = on_cuda if setting is None else setting == "1"
         self.capture_step = capture_step and on_cuda
         self._step_graph: torch.cuda.CUDAGraph | None = None
         self._step_graph_key: tuple[float, ...] = ()
@@ -225,7 +227,7 @@ class Env(VecEnv):
                 first_line = str(error).splitlines()[0] if str(error) else type(error).__name__
                 raise RuntimeError(
                     f"recording the env step as a CUDA graph failed ({first_line}); "
-                    "run without ASAP_ROBOTICS_STEP_GRAPH=1 (capture_step=False)"
+                    "run with ASAP_ROBOTICS_STEP_GRAPH=0 (capture_step=False)"
                 ) from error
             self._step_graph = graph
         self._step_graph.replay()
