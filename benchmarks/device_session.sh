@@ -6,8 +6,9 @@
 #   bash benchmarks/device_session.sh profile 300         # every step variant at 4096 -> $OUT/profile_reach.json
 #                                                         # (VARIANTS="graph_compiled": only that one)
 #   bash benchmarks/device_session.sh issue5 540          # profile (graph_compiled) then bench both, one call
+#   bash benchmarks/device_session.sh issue5b 480         # bench both, then ASAP training with and without the graph
 #   bash benchmarks/device_session.sh seeds 450           # reach PPO/ASAP x 3 seeds, 450 s, resumable
-# ASAP_ROBOTICS_STEP_GRAPH=1 / ASAP_ROBOTICS_COMPILE_STEP=1 in the caller's environment reach train.py.
+# ASAP_ROBOTICS_STEP_GRAPH=0|1 / ASAP_ROBOTICS_COMPILE_STEP=0|1 in the caller's environment reach train.py.
 # Results come back through $OUT; run folders live in /tmp/reach_seeds while the machine is warm, and a
 # first call starts them from the checkpoints committed under results/reach_gpu_h100.
 set -u
@@ -86,9 +87,29 @@ issue5() {
   SIZES=${SIZES:-4096 16384 8192 1024} bench both $(($1 - (SECONDS - start) - 10))
 }
 
+train_graph() {
+  # ASAP on reach for 40 iterations with the defaults (whole-step graph on CUDA), then without the
+  # graph: the training loop on the recorded step, and what the graph gains there.
+  for graph in 1 0; do
+    ASAP_ROBOTICS_STEP_GRAPH=$graph timeout "$1" python train.py --task reach --algo asap --max-iterations 40 \
+      --run-dir "/tmp/train_graph$graph" > "$OUT/train_graph$graph.log" 2>&1 || echo "--- train (graph=$graph) failed"
+    echo "graph=$graph:"; grep -E "^it |^done|Error|error" \
+      "$OUT/train_graph$graph.log" | tail -n 5 | cut -c1-300
+  done
+}
+
+issue5b() {
+  # The bench with the raw physics on the env's states (graph + compiled, 4096 first), then training on
+  # the recorded step; $1 s in all.
+  start=$SECONDS
+  SIZES=${SIZES:-4096 16384 8192 1024} bench both $(($1 * 60 / 100))
+  train_graph $((($1 - (SECONDS - start) - 10) / 2))
+}
+
 case "$1" in
   seeds) seeds "${2:-450}" ;;
   bench) bench "${2:-graph}" "${3:-280}" ;;
   profile) profile "${2:-300}" ;;
   issue5) issue5 "${2:-540}" ;;
+  issue5b) issue5b "${2:-480}" ;;
 esac
