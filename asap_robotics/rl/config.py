@@ -88,7 +88,11 @@ def train_cfg(agent: AgentConfig, algo: str, overrides: dict[str, Any] | None = 
     algorithm.update(copy.deepcopy(agent.smoothness.get(algo, {})))
     algorithm.update(overrides or {})
     p = agent.policy
-    distribution = {"class_name": "rsl_rl.modules:GaussianDistribution", "init_std": p.init_noise_std}
+    # rsl-rl's Gaussian, sampled without a host synchronization per rollout step.
+    distribution = {
+        "class_name": "asap_robotics.rl.distributions:SyncFreeGaussianDistribution",
+        "init_std": p.init_noise_std,
+    }
     return {
         "num_steps_per_env": agent.num_steps_per_env,
         "save_interval": agent.save_interval,
