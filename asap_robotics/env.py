@@ -134,6 +134,13 @@ class Env(VecEnv):
         self._termination_names = ["non_finite", *cfg.terminations]
         self._finished_by = torch.zeros(len(self._termination_names), device=self.device)
         self.non_finite_resets = torch.zeros((), dtype=torch.long, device=self.device)
+        # Steps whose outputs held a NaN or inf, per observation group and for the reward: counted on the
+        # device, so that training checks them once per iteration (check_outputs_finite) rather than
+        # making the host wait for the GPU after every step, as rsl-rl's per-step check does.
+        self._output_names = [*cfg.observations, "reward"]
+        self._non_finite_output_steps = torch.zeros(
+            len(self._output_names), dtype=torch.long, device=self.device
+        )
 
         all_worlds = torch.ones(num_envs, dtype=torch.bool, device=self.device)
         for event in cfg.events.values():
@@ -201,6 +208,22 @@ class Env(VecEnv):
             extras["log"] = self._flush_log()
         return self.obs.clone(), self._reward.clone(), self._dones.clone(), extras
 
+    def check_outputs_finite(self) -> None:
+        """Raise a one-line error if an observation group or the reward held NaN or inf since the last call.
+
+        One host synchronization for all the steps since the last call; the counts start again from zero.
+        """
+        counts = self._non_finite_output_steps.tolist()
+        self._non_finite_output_steps.zero_()
+        bad = [
+            f"{name} ({count} steps)" for name, count in zip(self._output_names, counts, strict=True) if count
+        ]
+        if bad:
+            raise ValueError(
+                f"the env returned NaN or inf in {', '.join(bad)} since the last check; "
+                "a term or the physics of this task produces them"
+            )
+
     def _step_from_graph(self) -> None:
         """One step replayed from the recorded graph, recorded after eager steps.
 
@@ -259,6 +282,8 @@ class Env(VecEnv):
         self._apply_interval_events()
         for name, group in self.cfg.observations.items():
             self._obs_buffers[name].copy_(self._compute_group(group))
+        outputs = [*self._obs_buffers.values(), self._reward.unsqueeze(-1)]
+        self._non_finite_output_steps += torch.stack([~torch.isfinite(x).all() for x in outputs])
 
     # Resume support ----------------------------------------------------------------------------------
 

@@ -138,6 +138,28 @@ def test_blown_up_world_is_reset_and_counted(reach_env: Env) -> None:
     env.sim.qvel[5, 0] = 5.0e3  # finite, but no joint of a healthy arm moves at 5000 rad/s
     _, _, dones, _ = env.step(torch.zeros(8, 7))
     assert dones[5] and int(env.non_finite_resets) == 2
+    env.check_outputs_finite()  # a blow-up the env resets is no bad output
+
+
+def test_non_finite_outputs_are_reported_at_the_next_check() -> None:
+    cfg = tasks.get("reach").env_config(play=False)
+    group = cfg.observations["critic"]
+    first = next(iter(group.terms))
+    healthy = group.terms[first].func
+
+    def nan_in_world_1_after_3_steps(env: Env, **params: object) -> torch.Tensor:
+        x = healthy(env, **params)
+        world_1 = torch.arange(env.num_envs) == 1
+        return torch.where((world_1 & (env.episode_length_buf == 3)).unsqueeze(-1), torch.nan, x)
+
+    group.terms[first] = dataclasses.replace(group.terms[first], func=nan_in_world_1_after_3_steps)
+    env = Env(cfg, 4, device="cpu", seed=0)
+    for _ in range(3):
+        env.step(torch.zeros(4, 7))
+    with pytest.raises(ValueError, match=r"NaN or inf in critic \(1 steps\)"):
+        env.check_outputs_finite()
+    env.step(torch.zeros(4, 7))
+    env.check_outputs_finite()  # the counts start again after a check
 
 
 def test_episode_log_reports_finished_episodes(reach_env: Env) -> None:

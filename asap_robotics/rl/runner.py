@@ -17,6 +17,7 @@ import math
 import os
 import signal
 import statistics
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -43,8 +44,12 @@ class ProgressLogger(Logger):
     per iteration, when the line is printed.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(
+        self, *args: Any, end_of_iteration_check: Callable[[], None] | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(*args, **kwargs)
+        self.end_of_iteration_check = end_of_iteration_check
+        """Called first in every :meth:`log`, on every rank (the env's deferred check of its outputs)."""
         self.history: list[dict[str, float]] = []
         self.stop_requested = False
         # One spare slot at the end takes the writes of the envs that did not finish.
@@ -108,6 +113,8 @@ class ProgressLogger(Logger):
         rnd_weight: float | None,
         **kwargs: Any,
     ) -> None:
+        if self.end_of_iteration_check is not None:
+            self.end_of_iteration_check()
         if self.writer is not None:
             self._gather_recent_episodes()
         with contextlib.redirect_stdout(io.StringIO()):
@@ -157,6 +164,9 @@ class Runner(OnPolicyRunner):
 
     def __init__(self, env: Env, train_cfg: dict, log_dir: str | None = None, device: str = "cpu") -> None:
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        # rsl-rl checks the env's outputs for NaN after every step, a host synchronization each time; the
+        # env counts them on the device instead, and the logger checks the counts once per iteration.
+        self.cfg["check_for_nan"] = False
         self.interrupted = False
         # rsl-rl's learn() sets the counter to the index of the running iteration; outside it, this runner
         # keeps it at the number of completed iterations (what a checkpoint's "iter" stores).
@@ -170,6 +180,7 @@ class Runner(OnPolicyRunner):
             gpu_world_size=self.gpu_world_size,
             gpu_global_rank=self.gpu_global_rank,
             device=self.device,
+            end_of_iteration_check=env.check_outputs_finite,
         )
 
     @property
