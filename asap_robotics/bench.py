@@ -35,6 +35,7 @@ from typing import Any
 import mujoco_warp as mjw
 import torch
 import warp as wp
+from rsl_rl.utils.utils import check_nan
 from torch.utils.tensorboard import SummaryWriter
 
 import tasks
@@ -342,6 +343,8 @@ def rollout_step(runner: Runner) -> None:
         obs = runner.env.get_observations()
         actions = runner.alg.act(obs)
         obs, rewards, dones, extras = runner.env.step(actions)
+        if runner.cfg.get("check_for_nan", True):
+            check_nan(obs, rewards, dones)
         runner.alg.process_env_step(obs, rewards, dones, extras)
         runner.logger.process_env_step(rewards, dones, extras)
 
