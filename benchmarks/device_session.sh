@@ -68,7 +68,8 @@ import json, sys
 report = json.load(open(sys.argv[1]))
 for name, row in report.items():
     if isinstance(row, dict) and "wall_ms" in row:
-        keys = ("wall_ms", "busy_ms", "kernel_sum_ms", "kernels_per_call", "replay_only_wall_ms", "env_over_raw")
+        keys = ("wall_ms", "busy_ms", "kernel_sum_ms", "kernels_per_call", "replay_only_wall_ms", "on_env_states_wall_ms",
+                "env_over_raw", "env_over_raw_at_rest")
         print(name, {k: round(row[k], 3) for k in keys if k in row})
     elif isinstance(row, dict) and "update_ms" in row:
         extra = {k: v for k, v in row.items() if k.startswith(("first_sync", "difference"))}

@@ -33,6 +33,7 @@ from asap_robotics.bench import (
     UPDATE_VARIANTS,
     device_name,
     fill_rollout,
+    raw_physics_on_env_states_seconds,
     raw_physics_seconds,
     rollout_step,
     synchronize,
@@ -208,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     env = next(iter(envs.values()))
     raw_s = raw_physics_seconds(env, args.repeats)
     report["raw"] = {"wall_ms": 1e3 * raw_s}
+    # The kernels below are those of the raw graph at rest; the limit for the env step is its replay
+    # from the env's own states, where the solver iterates more.
+    report["raw"]["on_env_states_wall_ms"] = 1e3 * raw_physics_on_env_states_seconds(env, args.repeats)
     sim = env.sim
     with wp.ScopedDevice(sim.wp_device):
         with wp.ScopedCapture() as capture:
@@ -235,7 +239,8 @@ def main(argv: list[str] | None = None) -> int:
                 replay = env._step_graph.replay
                 row["replay_only_wall_ms"] = wall_ms(replay, device, args.repeats)
                 row["replay_only"] = gpu_profile(replay, device, 10, top=6)
-            row["env_over_raw"] = report["raw"]["wall_ms"] / row["wall_ms"]
+            row["env_over_raw_at_rest"] = report["raw"]["wall_ms"] / row["wall_ms"]
+            row["env_over_raw"] = report["raw"]["on_env_states_wall_ms"] / row["wall_ms"]
         except Exception as error:
             row = {"error": repr(error)[:400]}
         report[name] = row
