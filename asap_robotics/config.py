@@ -226,6 +226,11 @@ class EnvConfig:
     """Changes to the MDP with training progress."""
     log_interval_steps: int = 24
     """Per-term episode statistics are reported every this many env steps (rsl-rl's steps per rollout)."""
+    refresh_frames_after_reset: bool = True
+    """Recompute the body and site poses after the step's resets, for observations (and interval events)
+    of a new episode that read them. Turn it off only where none does: the step then runs one kinematics
+    pass less (on an H200, ~0.05 ms of reach's 1.23 ms step at 4096 worlds). Rewards and command metrics
+    are computed before the resets, on poses the physics step refreshed either way."""
 
 
 def to_jsonable(value: Any) -> Any:

@@ -275,8 +275,11 @@ class Env(VecEnv):
         self._dones.copy_(terminated | time_outs)
         self._time_outs.copy_(time_outs)
         self.non_finite_resets += non_finite.sum()
+        # Measured, like the rewards, on the state the step's action led to, before the resets.
+        for command in self.commands.values():
+            command.update_metrics()
 
-        self._reset(self._dones)
+        self._reset(self._dones, refresh_frames=self.cfg.refresh_frames_after_reset)
         for command in self.commands.values():
             command.step(self.step_dt)
         self._apply_interval_events()
@@ -341,8 +344,12 @@ class Env(VecEnv):
             parts.append(x)
         return torch.cat(parts, dim=-1)
 
-    def _reset(self, mask: torch.Tensor) -> None:
-        """Start a new episode in the worlds where ``mask`` is true."""
+    def _reset(self, mask: torch.Tensor, refresh_frames: bool = True) -> None:
+        """Start a new episode in the worlds where ``mask`` is true.
+
+        ``refresh_frames=False`` leaves the body and site poses of the reset worlds stale until the next
+        physics step (see ``EnvConfig.refresh_frames_after_reset``).
+        """
         self._record_finished(mask)
         self.sim.reset(mask)
         for entity in self.entities.values():
@@ -360,8 +367,9 @@ class Env(VecEnv):
         for name in self._interval_ranges:
             self._restart_interval(name, mask)
         self.episode_length_buf.masked_fill_(mask, 0)
-        # Observations of the new episode read body poses: recompute them from the new joint state.
-        self.sim.kinematics()
+        if refresh_frames:
+            # Observations of the new episode may read body poses: recompute them from the new joint state.
+            self.sim.kinematics()
 
     def _apply_interval_events(self) -> None:
         for name in self._interval_ranges:

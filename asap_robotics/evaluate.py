@@ -169,7 +169,7 @@ class StepLog:
         """The episode of ``world`` made of steps ``begin`` .. ``end - 1``."""
         actions = np.stack([a[world] for a in self.actions[begin:end]])
         rewards = np.array([r[world] for r in self.rewards[begin:end]])
-        measured = self.command_metrics[begin : end - 1]  # the done step's value is the next episode's
+        measured = self.command_metrics[begin:end]
         command_metrics = {
             name: float(np.mean([m[name][world] for m in measured])) if measured else math.nan
             for name in self.command_metrics[begin]

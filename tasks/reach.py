@@ -118,6 +118,9 @@ def env_config(play: bool = False) -> EnvConfig:
                 mdp.modify_reward_weight, params={"term": "joint_vel", "weight": -0.001, "num_steps": 4500}
             ),
         },
+        # The observations are joint states, the command (in the fixed base's frame) and the last action:
+        # none reads a body pose, so the resets need no kinematics pass of their own.
+        refresh_frames_after_reset=False,
     )
 
 

@@ -10,7 +10,7 @@ import torch
 
 import tasks
 from asap_robotics import mdp
-from asap_robotics.config import EventTerm
+from asap_robotics.config import EventTerm, ObservationTerm
 from asap_robotics.env import Env
 from asap_robotics.sim import resolve_device
 
@@ -255,3 +255,36 @@ def test_interval_events_fire_at_their_interval() -> None:
 
 def interval_event(func: Callable[..., None], interval: tuple[float, float] | None) -> EventTerm:
     return EventTerm(func, mode="interval", interval_range_s=interval)
+
+
+def test_reach_needs_no_kinematics_pass_after_resets() -> None:
+    """Reach turns the post-reset pass off: only a term that reads body poses can tell, at a reset."""
+
+    def ee_height(env: Env) -> torch.Tensor:
+        return env.sim.xpos[:, env.commands["ee_pose"].body_id, 2:3]
+
+    rollouts = []
+    for refresh in (True, False):
+        cfg = tasks.get("reach").env_config(play=False)
+        cfg = dataclasses.replace(cfg, refresh_frames_after_reset=refresh)
+        cfg.observations["critic"].terms["ee_height"] = ObservationTerm(ee_height)
+        env = Env(cfg, 4, device="cpu", seed=0)
+        generator = torch.Generator().manual_seed(0)
+        steps = []
+        for _ in range(361):  # the episodes time out at step 360
+            obs, reward, dones, _ = env.step(torch.randn(4, 7, generator=generator))
+            metrics = torch.stack(list(env.commands["ee_pose"].metrics.values()))
+            steps.append((obs["policy"], obs["critic"], reward, dones, metrics))
+        rollouts.append(steps)
+    time_out = 359
+    for i, (with_pass, without) in enumerate(zip(*rollouts, strict=True)):
+        policy_a, critic_a, *rest_a = with_pass
+        policy_b, critic_b, *rest_b = without
+        assert torch.equal(policy_a, policy_b)
+        assert all(torch.equal(a, b) for a, b in zip(rest_a, rest_b, strict=True))
+        assert torch.equal(critic_a[:, :-1], critic_b[:, :-1])
+        if i == time_out:
+            assert rest_a[2].all()  # every world was reset in this step...
+            assert not torch.equal(critic_a[:, -1], critic_b[:, -1])  # ...and the stale poses show
+        else:
+            assert torch.equal(critic_a[:, -1], critic_b[:, -1])

@@ -43,7 +43,6 @@ class Command:
     def step(self, dt: float) -> None:
         self.time_left -= dt
         self._resample_where(self.time_left <= 0.0)
-        self._update_metrics()
 
     def _resample_where(self, mask: torch.Tensor) -> None:
         low, high = self.cfg.resampling_time_range
@@ -55,8 +54,8 @@ class Command:
     def _resample(self, mask: torch.Tensor) -> None:
         raise NotImplementedError
 
-    def _update_metrics(self) -> None:
-        pass
+    def update_metrics(self) -> None:
+        """Measure how far the state is from the goal (the env calls it after the physics, before resets)."""
 
 
 @dataclass
@@ -130,7 +129,7 @@ class UniformPoseCommand(Command):
         """(num_envs, 4) target orientation in the world."""
         return rot.quat_mul(self.entity.root_quat_w, self.command[:, 3:])
 
-    def _update_metrics(self) -> None:
+    def update_metrics(self) -> None:
         target_pos, target_quat = self.target_pose_w()
         pos = self.env.sim.xpos[:, self.body_id]
         quat = self.env.sim.xquat[:, self.body_id]
