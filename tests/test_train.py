@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -15,6 +16,7 @@ import torch
 
 import tasks
 import train
+from asap_robotics.env import Env
 from asap_robotics.rl.config import ALGORITHMS, train_cfg
 from asap_robotics.rl.runner import Runner, latest_checkpoint
 
@@ -75,6 +77,31 @@ def test_a_save_that_fails_midway_keeps_the_previous_checkpoint(tmp_path, monkey
         runner.save(path)
     with open(path, "rb") as f:
         assert f.read() == saved
+
+
+def test_nan_from_the_env_stops_training_after_the_iteration(tmp_path) -> None:
+    # rsl-rl's per-step NaN check is off (it synchronizes every step); the env's counts replace it.
+    cfg = tasks.get("reach").env_config(play=False)
+    group = cfg.observations["policy"]
+    name = next(iter(group.terms))
+    healthy = group.terms[name].func
+
+    def nan_from_step_30(env: Env, **params: object) -> torch.Tensor:
+        x = healthy(env, **params)
+        return torch.where(torch.tensor(env.common_step_counter >= 30), torch.nan, x)
+
+    group.terms[name] = dataclasses.replace(group.terms[name], func=nan_from_step_30)
+    env = Env(cfg, 4, device="cpu", seed=0)
+    agent = train_cfg(tasks.get("reach").agent_config(), "ppo")
+    agent["task"] = "reach"
+    runner = Runner(env, agent, log_dir=str(tmp_path), device="cpu")
+    assert runner.cfg["check_for_nan"] is False
+    with pytest.raises(ValueError, match=r"^the env returned NaN or inf in policy \(1\d steps\)"):
+        runner.learn_until(5)
+    assert env.common_step_counter == 48  # the second iteration ran to its end, then training stopped
+    # The first iteration's checkpoint stands, and none was written from the NaN-fed update.
+    assert sorted(f for f in os.listdir(tmp_path) if f.endswith(".pt")) == ["model_0.pt"]
+    assert load_checkpoint(latest_checkpoint(str(tmp_path)))["iter"] == 1
 
 
 def test_sigint_finishes_the_iteration_and_saves(tmp_path) -> None:
