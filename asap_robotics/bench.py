@@ -35,7 +35,6 @@ from typing import Any
 import mujoco_warp as mjw
 import torch
 import warp as wp
-from rsl_rl.utils.utils import check_nan
 from torch.utils.tensorboard import SummaryWriter
 
 import tasks
@@ -80,26 +79,24 @@ def record_raw_physics(env: Env) -> wp.Graph:
     return capture.graph
 
 
-def raw_physics_seconds(env: Env, repeats: int) -> float:
-    """Seconds per replay of the raw physics graph, replayed back to back from the env's current state.
+def raw_physics_seconds(env: Env, graph: wp.Graph, repeats: int) -> float:
+    """Seconds per replay of the raw physics ``graph``, replayed back to back from the env's current state.
 
     With nothing changing the controls, the worlds settle and the solver converges in fewer iterations
     than under a policy's actions: this is the raw physics at rest, an optimistic limit.
     """
-    graph = record_raw_physics(env)
     with wp.ScopedDevice(env.sim.wp_device):
         return timed(lambda: wp.capture_launch(graph), env.device, repeats)
 
 
-def raw_physics_on_env_states_seconds(env: Env, repeats: int) -> float:
-    """Seconds per replay of the raw physics graph, each from the state an env step just left.
+def raw_physics_on_env_states_seconds(env: Env, graph: wp.Graph, repeats: int) -> float:
+    """Seconds per replay of the raw physics ``graph``, each from the state an env step just left.
 
     The env steps with random actions (as the env-step timing does) and each replay starts where that
     step ended: the solver meets the env's own states, contacts and controls, so this is the limit the
     env step can reach. On CUDA, events on torch's stream bracket the replay alone and the replay is
     queued behind the env step, so neither the step nor a launch gap is counted.
     """
-    graph = record_raw_physics(env)
     actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
     on_cuda = env.device.startswith("cuda")
     with wp.ScopedDevice(env.sim.wp_device):
@@ -278,7 +275,8 @@ def bench_task(
         "compile_step": compile_step,
     }
 
-    row["raw_at_rest_env_steps_per_s"] = num_envs / raw_physics_seconds(env, repeats)
+    raw_graph = record_raw_physics(env)
+    row["raw_at_rest_env_steps_per_s"] = num_envs / raw_physics_seconds(env, raw_graph, repeats)
 
     actions = torch.zeros(num_envs, env.num_actions, device=env.device)
     captured = env.capture_step
@@ -297,7 +295,7 @@ def bench_task(
         else row["eager_env_steps_per_s"]
     )
     row["step_graph"] = captured
-    row["raw_env_steps_per_s"] = num_envs / raw_physics_on_env_states_seconds(env, repeats)
+    row["raw_env_steps_per_s"] = num_envs / raw_physics_on_env_states_seconds(env, raw_graph, repeats)
     row["env_over_raw"] = row["env_steps_per_s"] / row["raw_env_steps_per_s"]
     row["env_over_raw_at_rest"] = row["env_steps_per_s"] / row["raw_at_rest_env_steps_per_s"]
 
@@ -343,8 +341,6 @@ def rollout_step(runner: Runner) -> None:
         obs = runner.env.get_observations()
         actions = runner.alg.act(obs)
         obs, rewards, dones, extras = runner.env.step(actions)
-        if runner.cfg.get("check_for_nan", True):
-            check_nan(obs, rewards, dones)
         runner.alg.process_env_step(obs, rewards, dones, extras)
         runner.logger.process_env_step(rewards, dones, extras)
 

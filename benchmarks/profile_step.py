@@ -23,7 +23,6 @@ from collections import defaultdict
 from collections.abc import Callable
 from typing import Any
 
-import mujoco_warp as mjw
 import torch
 import warp as wp
 from torch.utils.tensorboard import SummaryWriter
@@ -35,6 +34,7 @@ from asap_robotics.bench import (
     fill_rollout,
     raw_physics_on_env_states_seconds,
     raw_physics_seconds,
+    record_raw_physics,
     rollout_step,
     synchronize,
     timed,
@@ -207,18 +207,15 @@ def main(argv: list[str] | None = None) -> int:
         for compiled in sorted({compiled for compiled, _ in wanted})
     }
     env = next(iter(envs.values()))
-    raw_s = raw_physics_seconds(env, args.repeats)
-    report["raw"] = {"wall_ms": 1e3 * raw_s}
-    # The kernels below are those of the raw graph at rest; the limit for the env step is its replay
-    # from the env's own states, where the solver iterates more.
-    report["raw"]["on_env_states_wall_ms"] = 1e3 * raw_physics_on_env_states_seconds(env, args.repeats)
-    sim = env.sim
-    with wp.ScopedDevice(sim.wp_device):
-        with wp.ScopedCapture() as capture:
-            for _ in range(sim.substeps):
-                mjw.step(sim.wp_model, sim.wp_data)
-        raw_graph = capture.graph
+    raw_graph = record_raw_physics(env)
+    report["raw"] = {"wall_ms": 1e3 * raw_physics_seconds(env, raw_graph, args.repeats)}
+    with wp.ScopedDevice(env.sim.wp_device):
         report["raw"].update(gpu_profile(lambda: wp.capture_launch(raw_graph), device, 10))
+    # The kernels above are those of the raw graph at rest; the limit for the env step is its replay
+    # from the env's own states, where the solver iterates more.
+    report["raw"]["on_env_states_wall_ms"] = 1e3 * raw_physics_on_env_states_seconds(
+        env, raw_graph, args.repeats
+    )
     save()
 
     actions = torch.zeros(n, env.num_actions, device=device)
