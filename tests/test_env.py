@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import pytest
 import torch
+from conftest import reach_config_with_nan
 
 import tasks
 from asap_robotics import mdp
@@ -142,17 +143,10 @@ def test_blown_up_world_is_reset_and_counted(reach_env: Env) -> None:
 
 
 def test_non_finite_outputs_are_reported_at_the_next_check() -> None:
-    cfg = tasks.get("reach").env_config(play=False)
-    group = cfg.observations["critic"]
-    first = next(iter(group.terms))
-    healthy = group.terms[first].func
+    def world_1_at_step_3(env: Env) -> torch.Tensor:
+        return (torch.arange(env.num_envs) == 1) & (env.episode_length_buf == 3)
 
-    def nan_in_world_1_after_3_steps(env: Env, **params: object) -> torch.Tensor:
-        x = healthy(env, **params)
-        world_1 = torch.arange(env.num_envs) == 1
-        return torch.where((world_1 & (env.episode_length_buf == 3)).unsqueeze(-1), torch.nan, x)
-
-    group.terms[first] = dataclasses.replace(group.terms[first], func=nan_in_world_1_after_3_steps)
+    cfg = reach_config_with_nan("critic", world_1_at_step_3)
     env = Env(cfg, 4, device="cpu", seed=0)
     for _ in range(3):
         env.step(torch.zeros(4, 7))

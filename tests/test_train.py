@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -13,6 +12,7 @@ import time
 
 import pytest
 import torch
+from conftest import reach_config_with_nan
 
 import tasks
 import train
@@ -81,16 +81,7 @@ def test_a_save_that_fails_midway_keeps_the_previous_checkpoint(tmp_path, monkey
 
 def test_nan_from_the_env_stops_training_after_the_iteration(tmp_path) -> None:
     # rsl-rl's per-step NaN check is off (it synchronizes every step); the env's counts replace it.
-    cfg = tasks.get("reach").env_config(play=False)
-    group = cfg.observations["policy"]
-    name = next(iter(group.terms))
-    healthy = group.terms[name].func
-
-    def nan_from_step_30(env: Env, **params: object) -> torch.Tensor:
-        x = healthy(env, **params)
-        return torch.where(torch.tensor(env.common_step_counter >= 30), torch.nan, x)
-
-    group.terms[name] = dataclasses.replace(group.terms[name], func=nan_from_step_30)
+    cfg = reach_config_with_nan("policy", lambda env: env.common_step_counter >= 30)
     env = Env(cfg, 4, device="cpu", seed=0)
     agent = train_cfg(tasks.get("reach").agent_config(), "ppo")
     agent["task"] = "reach"
