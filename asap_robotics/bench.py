@@ -10,7 +10,9 @@ For each task and world count it measures, on one device:
     torch part through ``torch.compile`` (either mode is first checked against the eager step);
 (c) policy inference: one rollout ``act`` (actor + critic + sampling) and the deterministic actor alone;
 (d) one update per iteration (the task's epochs and mini-batches) on a real rollout: rsl-rl's PPO, the
-    same PPO through SmoothPPO's loop with no smoothness term, and ASAP.
+    same PPO through SmoothPPO's loop with no smoothness term, and ASAP; on CUDA ASAP's terms run from
+    CUDA graphs, and once more compiled instead (``asap_no_graph``), after a check that both compute the
+    same terms and gradients (``asap_graphs_difference``).
 
 On CUDA it also counts the host synchronizations torch reports during an eager env step and a rollout
 step, and splits the GPU time of an eager step into Warp (physics) and torch kernels.
@@ -23,6 +25,7 @@ states, ``env/raw at rest`` over the raw physics' at rest.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -239,8 +242,49 @@ UPDATE_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "ppo": ("ppo", {}),  # PPO as rsl-rl ships it
     # the same PPO through SmoothPPO's update loop with no smoothness term: isolates what ASAP's terms cost
     "ppo_same_loop": ("ppo", {"class_name": f"{SmoothPPO.__module__}:{SmoothPPO.__name__}"}),
-    "asap": ("asap", {}),
+    "asap": ("asap", {}),  # on CUDA its terms run from CUDA graphs
 }
+
+
+def update_variants(device: str) -> dict[str, tuple[str, dict[str, Any]]]:
+    """:data:`UPDATE_VARIANTS`, plus on CUDA ASAP with its terms compiled instead of graphed (what the
+    graphs replaced), after ``asap``: its measurement starts with a check against the graphs."""
+    if not device.startswith("cuda"):
+        return dict(UPDATE_VARIANTS)
+    return {**UPDATE_VARIANTS, "asap_no_graph": ("asap", {"graph_smoothness": False})}
+
+
+def asap_terms_difference(reference: Any, other: Any, device: str, calls: int = 4) -> dict[str, float]:
+    """Largest differences between two ASAP algorithms' loss regions, terms and gradients (of the inputs
+    and of the predictor head), over ``calls`` calls on fresh random mini-batches of one shape: a region
+    replayed from graphs records on the first and replays on the others."""
+    generator = torch.Generator(device=device).manual_seed(0)
+    batch, hidden_dim, action_dim = 1024, 64, 7
+    head = torch.nn.Linear(hidden_dim, action_dim, device=device)
+    heads = {id(reference): copy.deepcopy(head), id(other): copy.deepcopy(head)}
+    worst = {"terms": 0.0, "gradients": 0.0}
+    for _ in range(calls):
+        stacked = torch.randn(3 * batch, action_dim, device=device, generator=generator)
+        hidden = torch.randn(3 * batch, hidden_dim, device=device, generator=generator)
+        valid_t1 = torch.rand(batch, device=device, generator=generator) > 0.2
+        valid_t2 = valid_t1 & (torch.rand(batch, device=device, generator=generator) > 0.2)
+        results = []
+        for alg in (reference, other):
+            leaves = [stacked.clone().requires_grad_(), hidden.clone().requires_grad_()]
+            predictor = heads[id(alg)]
+            predictor.zero_grad(set_to_none=True)
+            terms = alg._asap_losses(*leaves, predictor, valid_t1, valid_t2, "reference", 1e-4)
+            terms["smoothness"].backward()
+            grads = [leaves[0].grad, leaves[1].grad, predictor.weight.grad, predictor.bias.grad]
+            results.append(
+                ({k: v.detach().clone() for k, v in terms.items()}, [g.clone() for g in grads])  # type: ignore[union-attr]
+            )
+        (terms_a, grads_a), (terms_b, grads_b) = results
+        for name in terms_a:
+            worst["terms"] = max(worst["terms"], (terms_a[name] - terms_b[name]).abs().max().item())
+        for grad_a, grad_b in zip(grads_a, grads_b, strict=True):
+            worst["gradients"] = max(worst["gradients"], (grad_a - grad_b).abs().max().item())
+    return worst
 
 
 def update_variant_cfg(task: str, variant: tuple[str, dict[str, Any]]) -> dict[str, Any]:
@@ -317,8 +361,14 @@ def bench_task(
         row["host_syncs_per_env_step"] = host_syncs(lambda: env.step(torch.randn_like(actions)), env.device)
     env.capture_step = captured
 
-    for name, variant in UPDATE_VARIANTS.items():
-        runner = Runner(env, update_variant_cfg(task, variant), log_dir=None, device=env.device)
+    runners: dict[str, Runner] = {}
+    for name, variant in update_variants(env.device).items():
+        runner = runners[name] = Runner(
+            env, update_variant_cfg(task, variant), log_dir=None, device=env.device
+        )
+        if name == "asap_no_graph":
+            # Graphs that compute something else are no speed-up: the check comes with the figure.
+            row["asap_graphs_difference"] = asap_terms_difference(runners["asap"].alg, runner.alg, env.device)
         if name == "ppo":
             row["act_ms"], row["actor_ms"] = inference_ms(runner, repeats)
         if name == "asap":
@@ -355,17 +405,19 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     head = (
         "| task | envs | raw physics (env steps/s) | raw at rest | env step (steps/s) | env/raw "
         "| env/raw at rest | eager env (steps/s) "
-        "| act (ms) | PPO update (ms) | ASAP update (ms) | ASAP/PPO | ASAP/same-loop PPO |"
+        "| act (ms) | PPO update (ms) | ASAP update (ms) | ASAP/PPO | ASAP/same-loop PPO "
+        "| ASAP, terms compiled (ms) |"
     )
-    lines = [head, "|" + "---|" * 13]
+    lines = [head, "|" + "---|" * 14]
     for r in rows:
+        no_graph = f"{r['asap_no_graph_update_ms']:.1f}" if "asap_no_graph_update_ms" in r else "–"
         lines.append(
             f"| {r['task']} | {r['num_envs']} | {r['raw_env_steps_per_s']:,.0f} "
             f"| {r['raw_at_rest_env_steps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} "
             f"| {r['env_over_raw']:.2f} | {r['env_over_raw_at_rest']:.2f} "
             f"| {r['eager_env_steps_per_s']:,.0f} | {r['act_ms']:.2f} "
             f"| {r['ppo_update_ms']:.1f} | {r['asap_update_ms']:.1f} | {r['asap_over_ppo_update']:.2f} "
-            f"| {r['asap_over_same_loop_update']:.2f} |"
+            f"| {r['asap_over_same_loop_update']:.2f} | {no_graph} |"
         )
     return "\n".join(lines)
 

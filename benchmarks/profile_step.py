@@ -15,7 +15,6 @@ without the graph variants and with no kernels to count.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import tempfile
 import traceback
@@ -29,7 +28,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 import tasks
 from asap_robotics.bench import (
-    UPDATE_VARIANTS,
+    asap_terms_difference,
     device_name,
     fill_rollout,
     raw_physics_on_env_states_seconds,
@@ -40,6 +39,7 @@ from asap_robotics.bench import (
     timed,
     update_seconds,
     update_variant_cfg,
+    update_variants,
 )
 from asap_robotics.env import Env
 from asap_robotics.files import write_json
@@ -145,34 +145,6 @@ def host_top_level_us(profile: Any, calls: int, top: int = 30) -> dict[str, dict
     return {name: {"calls": count / calls, "us": total / calls} for name, (count, total) in ranked}
 
 
-def asap_terms_difference(reference: Any, other: Any, device: str, calls: int = 4) -> dict[str, float]:
-    """Largest differences between two ASAP algorithms' fused loss regions (terms and their gradients) on
-    the same random mini-batch, over ``calls`` calls (a CUDA-graph mode records on one and replays after)."""
-    generator = torch.Generator(device=device).manual_seed(0)
-    batch, hidden_dim, action_dim = 1024, 64, 7
-    stacked = torch.randn(3 * batch, action_dim, device=device, generator=generator)
-    hidden = torch.randn(3 * batch, hidden_dim, device=device, generator=generator)
-    valid_t1 = torch.rand(batch, device=device, generator=generator) > 0.2
-    valid_t2 = valid_t1 & (torch.rand(batch, device=device, generator=generator) > 0.2)
-    head = torch.nn.Linear(hidden_dim, action_dim, device=device)
-    worst = {"terms": 0.0, "gradients": 0.0}
-    for _ in range(calls):
-        results = []
-        for alg in (reference, other):
-            leaves = [stacked.clone().requires_grad_(), hidden.clone().requires_grad_()]
-            predictor = copy.deepcopy(head)
-            terms = alg._asap_losses(*leaves, predictor, valid_t1, valid_t2)
-            terms["smoothness"].backward()
-            grads = [leaves[0].grad, leaves[1].grad, predictor.weight.grad, predictor.bias.grad]
-            results.append(({k: v.detach().clone() for k, v in terms.items()}, grads))
-        (terms_a, grads_a), (terms_b, grads_b) = results
-        for name in terms_a:
-            worst["terms"] = max(worst["terms"], (terms_a[name] - terms_b[name]).abs().max().item())
-        for grad_a, grad_b in zip(grads_a, grads_b, strict=True):
-            worst["gradients"] = max(worst["gradients"], (grad_a - grad_b).abs().max().item())
-    return worst
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="reach")
@@ -247,18 +219,16 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.skip_updates:
         env = envs[True]
-        # On CUDA also ASAP with its fused region replayed from CUDA graphs (compile_mode), checked first.
-        variants = dict(UPDATE_VARIANTS)
-        if device == "cuda":
-            variants["asap_reduce_overhead"] = ("asap", {"compile_mode": "reduce-overhead"})
+        # On CUDA ASAP's terms run from CUDA graphs by default; asap_no_graph is the compiled region they
+        # replace, checked against the graphs first.
         runners: dict[str, Runner] = {}
-        for variant, algo_and_overrides in variants.items():
+        for variant, algo_and_overrides in update_variants(device).items():
             cfg = update_variant_cfg(args.task, algo_and_overrides)
             runner = runners[variant] = Runner(env, cfg, log_dir=None, device=env.device)
             updates: dict[str, Any] = {}
-            if variant == "asap_reduce_overhead":
+            if variant == "asap_no_graph":
                 try:
-                    updates["difference_to_default_mode"] = asap_terms_difference(
+                    updates["difference_to_graphs"] = asap_terms_difference(
                         runners["asap"].alg, runner.alg, device
                     )
                 except Exception as error:

@@ -567,14 +567,20 @@ def test_unsupported_configurations_are_refused() -> None:
 
 
 def test_loss_arithmetic_is_compiled_on_request_only() -> None:
-    """On the CPU the terms run eagerly by default; compile_smoothness=True wraps them in torch.compile."""
+    """On the CPU the terms run eagerly by default; compile_smoothness=True wraps them in torch.compile;
+    CUDA graphs are refused on the CPU, and together with compiling, with errors that name the setting."""
     from asap_robotics.rl.asap import asap_pass_losses
 
     eager = make_runner("asap").alg
-    assert not eager.compile_smoothness and not eager._asap_losses.uses_torch_compile
+    assert not eager.compile_smoothness and not eager.graph_smoothness
+    assert eager._asap_losses.runs_as == "eager"
     assert eager._asap_losses.__wrapped__ is asap_pass_losses
     compiled = make_runner("asap", compile_smoothness=True).alg
-    assert compiled.compile_smoothness and compiled._asap_losses.uses_torch_compile
+    assert compiled.compile_smoothness and compiled._asap_losses.runs_as == "torch_compile"
+    with pytest.raises(ValueError, match="graph_smoothness=True needs a CUDA device, got 'cpu'"):
+        make_runner("asap", graph_smoothness=True)
+    with pytest.raises(ValueError, match="exclude each other"):
+        make_runner("gradcaps", graph_smoothness=True, compile_smoothness=True)
 
 
 @pytest.mark.parametrize("compile_mode", [None, "reduce-overhead"])
@@ -601,7 +607,7 @@ def test_compiled_terms_and_their_sum_match_the_eager_ones(compile_mode: str | N
         grads = [leaves["stacked_means"].grad, leaves["hidden"].grad, head.weight.grad, head.bias.grad]
         results.append((terms, grads))
     (eager_terms, eager_grads), (compiled_terms, compiled_grads) = results
-    assert compiled.compile_smoothness and compiled._asap_losses.uses_torch_compile
+    assert compiled._asap_losses.runs_as == "torch_compile"
     assert compiled.compile_mode == compile_mode
     assert list(compiled_terms) == ["asap_L_S", "asap_L_P", "asap_L_T", "smoothness"]
     for name, value in eager_terms.items():
@@ -617,3 +623,17 @@ def test_compiled_terms_and_their_sum_match_the_eager_ones(compile_mode: str | N
 def test_algorithm_classes_match_the_config_table() -> None:
     runner_classes = {algo: type(make_runner(algo).alg) for algo in ("asap", "caps", "l2c2", "gradcaps")}
     assert runner_classes == {"asap": ASAP, "caps": CAPS, "l2c2": L2C2, "gradcaps": GradCAPS}
+
+
+def test_the_bench_check_of_two_loss_regions_finds_equal_ones_equal_and_different_ones_not() -> None:
+    """``bench.asap_terms_difference``, which checks the CUDA-graph region against the compiled one on
+    the GPU: here between eager and compiled terms, then against a different λ."""
+    from asap_robotics.bench import asap_terms_difference
+
+    eager = make_runner("asap").alg
+    compiled = make_runner("asap", compile_smoothness=True).alg
+    same = asap_terms_difference(eager, compiled, "cpu", calls=2)
+    assert same["terms"] <= 1e-6 and same["gradients"] <= 1e-6
+    other = make_runner("asap", lambda_s=0.5).alg
+    different = asap_terms_difference(eager, other, "cpu", calls=2)
+    assert different["terms"] > 1e-3 and different["gradients"] > 1e-6

@@ -154,8 +154,8 @@ def asap_pass_losses(
 ) -> dict[str, torch.Tensor]:
     """:func:`asap_losses` of one actor pass over the rows [s_t; s_{t-1}; s_{t-2}], π_P applied here.
 
-    Taking the pass whole lets one compiled region hold the head, the split into the three states and the
-    terms, forward and backward.
+    Taking the pass whole lets one region (graphed or compiled) hold the head, the split into the three
+    states and the terms, forward and backward.
 
     Args:
         stacked_means: (3·batch, action_dim) μ(s_t), μ(s_{t-1}), μ(s_{t-2}), one block each.
@@ -180,7 +180,8 @@ class ASAP(SmoothPPO):
         lambda_t: λT, weight of L_T (Grad-CAPS temporal term).
         temporal_form: ``"reference"`` (default) or ``"paper"`` form of L_T.
         temporal_eps: ε of L_T.
-        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``compile_smoothness``.
+        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``graph_smoothness``,
+            ``compile_smoothness`` and ``compile_mode``.
 
     The λ defaults are the paper's Reach-Franka values; tasks pass theirs through ``cfg["algorithm"]``.
     """
@@ -208,7 +209,7 @@ class ASAP(SmoothPPO):
         self.temporal_form: TemporalForm = temporal_form
         self.temporal_eps = temporal_eps
         self.smoothness_weights = {"asap_L_S": lambda_s, "asap_L_P": lambda_p, "asap_L_T": lambda_t}
-        self._asap_losses = self.compiled(asap_pass_losses)
+        self._asap_losses = self.fused_terms(asap_pass_losses)
 
     def neighbour_states(self, batch: RolloutStorage.Batch) -> dict[str, ActorState]:
         """s_{t-1} (for π_P and L_T) and s_{t-2} (for L_T), straight from the stored transition."""

@@ -80,7 +80,8 @@ class CAPS(SmoothPPO):
         lambda_s: weight of the spatial term ``0.5·mse(μ(s_t), μ(s_t + N(0, σ²)))``.
         sigma: std of the spatial perturbation, added to the raw observation (before the actor's
             normalizer, like any state fed to the actor).
-        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``compile_smoothness``.
+        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``graph_smoothness``,
+            ``compile_smoothness`` and ``compile_mode``.
     """
 
     def __init__(
@@ -96,7 +97,7 @@ class CAPS(SmoothPPO):
         super().__init__(actor, critic, storage, **ppo_kwargs)
         self.sigma = sigma
         self.smoothness_weights = {"caps_L_T": lambda_t, "caps_L_S": lambda_s}
-        self._caps_losses = self.compiled(caps_losses)
+        self._caps_losses = self.fused_terms(caps_losses)
 
     def neighbour_states(self, batch: RolloutStorage.Batch) -> dict[str, ActorState]:
         """s_{t-1} for the temporal term and a Gaussian perturbation of s_t for the spatial one."""
@@ -142,7 +143,8 @@ class L2C2(SmoothPPO):
         sigma: σ, scale of the sampling region (w = σ + (σ − 1)·ε).
         lambda_lower: λ_lower, the weight when s̄ is as far as the neighbour (‖u‖∞ = 1, σ = 1).
         lambda_upper: λ_upper, the weight's limit as s̄ approaches s.
-        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``compile_smoothness``.
+        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``graph_smoothness``,
+            ``compile_smoothness`` and ``compile_mode``.
     """
 
     def __init__(
@@ -169,7 +171,7 @@ class L2C2(SmoothPPO):
         # λ(u) is inside the term; the term's outer weight stays 1.
         self.smoothness_weights = {"l2c2": 1.0}
         self._row_weights: torch.Tensor | None = None
-        self._l2c2_losses = self.compiled(l2c2_losses)
+        self._l2c2_losses = self.fused_terms(l2c2_losses)
 
     def constraint_weight(self, u_inf_norm: torch.Tensor) -> torch.Tensor:
         """λ(u) = ε·λ_upper / (‖u‖∞ + ε) per row."""
@@ -205,7 +207,8 @@ class GradCAPS(SmoothPPO):
         lambda_t: weight of L_T on μ(s_t), μ(s_{t-1}), μ(s_{t-2}) (in-episode triples only).
         temporal_form: ``"reference"`` (default) or ``"paper"`` (Eq. 16) form.
         temporal_eps: ε of L_T.
-        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``compile_smoothness``.
+        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``graph_smoothness``,
+            ``compile_smoothness`` and ``compile_mode``.
     """
 
     def __init__(
@@ -224,7 +227,7 @@ class GradCAPS(SmoothPPO):
         self.temporal_form: TemporalForm = temporal_form
         self.temporal_eps = temporal_eps
         self.smoothness_weights = {"gradcaps_L_T": lambda_t}
-        self._gradcaps_losses = self.compiled(gradcaps_losses)
+        self._gradcaps_losses = self.fused_terms(gradcaps_losses)
 
     def neighbour_states(self, batch: RolloutStorage.Batch) -> dict[str, ActorState]:
         """s_{t-1} and s_{t-2}."""

@@ -45,6 +45,7 @@ from rsl_rl.utils import resolve_obs_groups
 from tensordict import TensorDict
 from torch import nn
 
+from asap_robotics.rl.graphed import GraphedLoss
 from asap_robotics.rl.models import PredictorMLPModel
 
 P = ParamSpec("P")
@@ -120,7 +121,7 @@ class ActorPass:
     """(batch, action_dim) μ per state name: views into ``stacked_means``."""
     stacked_means: torch.Tensor | None = None
     """(len(means)·batch, action_dim) all of them, blocks in the order of ``means``: a loss that takes them
-    whole keeps their split (and its backward) inside its own compiled region."""
+    whole keeps their split (and its backward) inside its own region (see :meth:`SmoothPPO.fused_terms`)."""
     hidden: torch.Tensor | None = None
     """(len(means)·batch, hidden) the actor's last hidden layer, same rows; only for actors with a predictor
     head (:class:`~asap_robotics.rl.models.PredictorMLPModel`), whose head the method applies itself."""
@@ -132,13 +133,17 @@ class SmoothPPO(PPO):
     Accepts rsl-rl PPO's keyword arguments. RND, symmetry augmentation and recurrent models are not
     supported (their losses and mini-batch layout do not fit the neighbour bookkeeping).
 
-    ``compile_smoothness`` runs the method's loss arithmetic through ``torch.compile`` (see
-    :meth:`compiled`); ``None`` (default) means on CUDA devices only. The terms are a few dozen tiny
-    element-wise kernels, forward and backward: on a GPU, launching them one by one costs more than the
-    PPO update around them can hide, while fused they are a handful; on the CPU compiling would cost more
-    than it saves. ``compile_mode`` is ``torch.compile``'s ``mode``: ``"reduce-overhead"`` also replays
-    the fused region, forward and backward, from CUDA graphs, which saves the host the launches of its
-    kernels (CUDA only; ``None`` is torch's default mode).
+    The method's loss arithmetic (a few dozen tiny element-wise kernels, forward and backward) runs as
+    one region, see :meth:`fused_terms`. On a GPU the update is bound by the host launching kernels, so
+    launching these one by one costs more than the PPO update around them can hide:
+
+    - ``graph_smoothness`` replays the region, forward and backward, from CUDA graphs: a copy per input and
+      one launch each way. ``None`` (default) means on CUDA devices, unless ``compile_smoothness`` is
+      asked for or mixed precision is on (whose autocast cache graphs cannot record).
+    - ``compile_smoothness`` fuses the region with ``torch.compile`` instead; ``None`` (default) means on
+      CUDA devices where the graphs are off. ``compile_mode`` is ``torch.compile``'s ``mode``.
+
+    On the CPU both stay off: there the kernels cost their arithmetic, and compiling more than it saves.
     """
 
     smoothness_weights: dict[str, float]
@@ -151,6 +156,7 @@ class SmoothPPO(PPO):
         storage: RolloutStorage,
         rnd_cfg: dict | None = None,
         symmetry_cfg: dict | None = None,
+        graph_smoothness: bool | None = None,
         compile_smoothness: bool | None = None,
         compile_mode: str | None = None,
         **ppo_kwargs,
@@ -163,8 +169,16 @@ class SmoothPPO(PPO):
             raise ValueError(f"{name} needs a stochastic actor (distribution_cfg)")
         super().__init__(actor, critic, storage, **ppo_kwargs)
         self.smoothness_weights = {}
+        on_cuda = torch.device(self.device).type == "cuda"
+        if graph_smoothness and compile_smoothness:
+            raise ValueError("graph_smoothness and compile_smoothness exclude each other; set one False")
+        if graph_smoothness and not on_cuda:
+            raise ValueError(f"graph_smoothness=True needs a CUDA device, got {self.device!r}; set it False")
+        if graph_smoothness is None:
+            graph_smoothness = on_cuda and not compile_smoothness and not self.use_mixed_precision
         if compile_smoothness is None:
-            compile_smoothness = torch.device(self.device).type == "cuda"
+            compile_smoothness = on_cuda and not graph_smoothness
+        self.graph_smoothness = graph_smoothness
         self.compile_smoothness = compile_smoothness
         self.compile_mode = compile_mode
 
@@ -199,7 +213,7 @@ class SmoothPPO(PPO):
     def smoothness_losses(self, batch: RolloutStorage.Batch, actor: ActorPass) -> dict[str, torch.Tensor]:
         """Unweighted smoothness terms by name; ``smoothness_weights`` gives their λ (none for plain PPO).
 
-        The dict may also hold their weighted sum under ``"smoothness"`` (what :meth:`compiled` adds);
+        The dict may also hold their weighted sum under ``"smoothness"`` (what :meth:`fused_terms` adds);
         where it does not, the update computes it.
         """
         return {}
@@ -208,17 +222,25 @@ class SmoothPPO(PPO):
     # Helpers for the methods
     # ---------------------------------------------------------------------------------------------------
 
-    def compiled(
+    def fused_terms(
         self, loss_function: Callable[P, dict[str, torch.Tensor]]
     ) -> Callable[P, dict[str, torch.Tensor]]:
-        """``loss_function``'s named terms plus their λ-weighted sum under ``"smoothness"``, in one function.
+        """``loss_function``'s named terms plus their λ-weighted sum under ``"smoothness"``, as one region.
 
-        ``loss_function`` is pure tensor arithmetic returning unweighted terms by name; the weights are
-        read from ``smoothness_weights`` at each call. With ``compile_smoothness`` the terms and their
-        weighting are fused by ``torch.compile`` into one region (forward and backward), which on a GPU
-        costs fewer launches than the terms one by one; a changed λ recompiles. Where compiling fails (no
-        working compiler toolchain), a warning says so and the function runs eagerly: same numbers, more
-        kernels. The returned function's ``uses_torch_compile`` tells which.
+        ``loss_function`` is pure tensor arithmetic on positional arguments (tensors, modules such as a
+        predictor head, constants), returning unweighted terms by name; the weights are read from
+        ``smoothness_weights`` at each call. The region runs one of three ways, which the returned
+        function's ``runs_as`` names:
+
+        - ``"cuda_graphs"`` (``graph_smoothness``): forward and backward replayed from CUDA graphs
+          (:mod:`asap_robotics.rl.graphed`), recorded on the first call and again for a changed λ or
+          mini-batch shape. The unweighted terms come back detached: they are logged, not trained.
+        - ``"torch_compile"`` (``compile_smoothness``): fused by ``torch.compile``, forward and backward; a
+          changed λ recompiles.
+        - ``"eager"``: op by op.
+
+        Where recording or compiling fails (no working toolchain, an op that cannot be captured), a
+        warning says so and the region runs eagerly from then on: same numbers, more launches.
         """
 
         @functools.wraps(loss_function)
@@ -226,8 +248,32 @@ class SmoothPPO(PPO):
             terms = loss_function(*args, **kwargs)
             return {**terms, "smoothness": weighted_sum(terms, self.smoothness_weights)}
 
+        if self.graph_smoothness:
+
+            def logged_and_trained(*args: P.args) -> dict[str, torch.Tensor]:
+                # Only the sum gets a gradient: detached terms spare the backward graph their zero grads.
+                terms = loss_function(*args)
+                weighted = weighted_sum(terms, self.smoothness_weights)
+                return {**{name: term.detach() for name, term in terms.items()}, "smoothness": weighted}
+
+            graphed = GraphedLoss(
+                logged_and_trained, constants=lambda: tuple(self.smoothness_weights.items())
+            )
+
+            @functools.wraps(loss_function)
+            def replayed(*args: P.args, **kwargs: P.kwargs) -> dict[str, torch.Tensor]:
+                if kwargs:
+                    raise TypeError(f"{loss_function.__name__} runs from graphs: pass arguments positionally")
+                terms = graphed(*args)
+                if graphed.failed is not None:
+                    replayed.runs_as = "eager"  # type: ignore[attr-defined]
+                return terms
+
+            replayed.runs_as = "cuda_graphs"  # type: ignore[attr-defined]
+            return replayed
+
         if not self.compile_smoothness:
-            with_weighted_sum.uses_torch_compile = False  # type: ignore[attr-defined]
+            with_weighted_sum.runs_as = "eager"  # type: ignore[attr-defined]
             return with_weighted_sum
         fused: Callable[P, dict[str, torch.Tensor]] = torch.compile(
             with_weighted_sum, dynamic=False, mode=self.compile_mode
@@ -246,10 +292,10 @@ class SmoothPPO(PPO):
                     stacklevel=2,
                 )
                 fused = with_weighted_sum
-                fused_or_eager.uses_torch_compile = False  # type: ignore[attr-defined]
+                fused_or_eager.runs_as = "eager"  # type: ignore[attr-defined]
                 return with_weighted_sum(*args, **kwargs)
 
-        fused_or_eager.uses_torch_compile = True  # type: ignore[attr-defined]
+        fused_or_eager.runs_as = "torch_compile"  # type: ignore[attr-defined]
         return fused_or_eager
 
     def current_state(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
@@ -350,7 +396,7 @@ class SmoothPPO(PPO):
                 entropy_mean = entropy.mean()
                 loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
 
-                # The method's smoothness terms and their weighted sum (see compiled())
+                # The method's smoothness terms and their weighted sum (see fused_terms())
                 terms = self.smoothness_losses(batch, actor_pass)
                 if terms:
                     if "smoothness" not in terms:
