@@ -7,6 +7,7 @@
 #                                                         # (VARIANTS="graph_compiled": only that one)
 #   bash benchmarks/device_session.sh issue5 540          # profile (graph_compiled) then bench both, one call
 #   bash benchmarks/device_session.sh issue5b 480         # bench both, then ASAP training with and without the graph
+#   bash benchmarks/device_session.sh issue5c 540         # bench both, ASAP training on the defaults, then profile
 #   bash benchmarks/device_session.sh seeds 450           # reach PPO/ASAP x 3 seeds, 450 s, resumable
 # ASAP_ROBOTICS_STEP_GRAPH=0|1 / ASAP_ROBOTICS_COMPILE_STEP=0|1 in the caller's environment reach train.py.
 # Results come back through $OUT; run folders live in /tmp/reach_seeds while the machine is warm, and a
@@ -90,8 +91,8 @@ issue5() {
 
 train_graph() {
   # ASAP on reach for 40 iterations with the defaults (whole-step graph on CUDA), then without the
-  # graph: the training loop on the recorded step, and what the graph gains there.
-  for graph in 1 0; do
+  # graph: the training loop on the recorded step, and what the graph gains there. GRAPHS="1": only the first.
+  for graph in ${GRAPHS:-1 0}; do
     ASAP_ROBOTICS_STEP_GRAPH=$graph timeout "$1" python train.py --task reach --algo asap --max-iterations 40 \
       --run-dir "/tmp/train_graph$graph" > "$OUT/train_graph$graph.log" 2>&1 || echo "--- train (graph=$graph) failed"
     echo "graph=$graph:"; grep -E "^it |^done|Error|error" \
@@ -107,10 +108,21 @@ issue5b() {
   train_graph $((($1 - (SECONDS - start) - 10) / 2))
 }
 
+issue5c() {
+  # All of #5's figures in one call of $1 s, most needed first: the graph + compiled bench (4096 first),
+  # 40 iterations of ASAP training on the defaults (recorded step, terms from CUDA graphs), then the
+  # profile of the graph + compiled step and of the four updates with what is left.
+  start=$SECONDS
+  SIZES=${SIZES:-4096 16384 8192 1024} bench both $(($1 * 50 / 100))
+  GRAPHS=1 train_graph 120
+  VARIANTS=graph_compiled profile $(($1 - (SECONDS - start) - 10))
+}
+
 case "$1" in
   seeds) seeds "${2:-450}" ;;
   bench) bench "${2:-graph}" "${3:-280}" ;;
   profile) profile "${2:-300}" ;;
   issue5) issue5 "${2:-540}" ;;
   issue5b) issue5b "${2:-480}" ;;
+  issue5c) issue5c "${2:-540}" ;;
 esac
