@@ -637,3 +637,50 @@ def test_the_bench_check_of_two_loss_regions_finds_equal_ones_equal_and_differen
     other = make_runner("asap", lambda_s=0.5).alg
     different = asap_terms_difference(eager, other, "cpu", calls=2)
     assert different["terms"] > 1e-3 and different["gradients"] > 1e-6
+
+
+def test_graphed_region_detaches_the_logged_terms_and_trains_through_their_sum() -> None:
+    """fused_terms' CUDA-graph path on the CPU, with a capture that returns the bound call as it is (the
+    recording itself is checked on the GPU by the bench): the same terms and gradients as the eager
+    region, the unweighted terms detached, and a new recording for a changed λ."""
+    from asap_robotics.rl.asap import asap_pass_losses
+
+    recordings = []
+
+    def passthrough(bound, samples):
+        recordings.append(samples)
+        return bound
+
+    alg = make_runner("asap").alg
+    alg.graph_smoothness, alg.graph_capture = True, passthrough
+    replayed = alg.fused_terms(asap_pass_losses)
+    assert replayed.runs_as == "cuda_graphs"
+    generator = torch.Generator().manual_seed(0)
+    inputs = [
+        torch.randn(3 * 16, NUM_ACTIONS, generator=generator),
+        torch.randn(3 * 16, 8, generator=generator),
+    ]
+    valid = torch.rand(16, generator=generator) > 0.2
+    head = torch.nn.Linear(8, NUM_ACTIONS)
+    results = []
+    for region in (make_runner("asap").alg._asap_losses, replayed):
+        leaves = [value.clone().requires_grad_() for value in inputs]
+        predictor = copy.deepcopy(head)
+        terms = region(*leaves, predictor, valid, valid, "reference", 1e-4)
+        terms["smoothness"].backward()
+        results.append((terms, [leaves[0].grad, leaves[1].grad, predictor.weight.grad]))
+    (eager_terms, eager_grads), (graph_terms, graph_grads) = results
+    for name, value in eager_terms.items():
+        assert torch.equal(graph_terms[name], value.detach()), name
+    assert graph_terms["smoothness"].requires_grad
+    assert not any(graph_terms[name].requires_grad for name in ("asap_L_S", "asap_L_P", "asap_L_T"))
+    for graph_grad, eager_grad in zip(graph_grads, eager_grads, strict=True):
+        assert torch.equal(graph_grad, eager_grad)
+    leaves = [value.clone().requires_grad_() for value in inputs]
+    replayed(*leaves, head, valid, valid, "reference", 1e-4)
+    assert len(recordings) == 2  # the second head is another signature
+    alg.smoothness_weights["asap_L_S"] = 0.5
+    replayed(*leaves, head, valid, valid, "reference", 1e-4)
+    assert len(recordings) == 3
+    with pytest.raises(TypeError, match="pass arguments positionally"):
+        replayed(*leaves, head, valid, valid, temporal_form="reference")

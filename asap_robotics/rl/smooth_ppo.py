@@ -45,7 +45,7 @@ from rsl_rl.utils import resolve_obs_groups
 from tensordict import TensorDict
 from torch import nn
 
-from asap_robotics.rl.graphed import GraphedLoss
+from asap_robotics.rl.graphed import Capture, GraphedLoss
 from asap_robotics.rl.models import PredictorMLPModel
 
 P = ParamSpec("P")
@@ -148,6 +148,8 @@ class SmoothPPO(PPO):
 
     smoothness_weights: dict[str, float]
     """λ per term name of :meth:`smoothness_losses`; the weighted sum is added to the PPO loss."""
+    graph_capture: Capture = staticmethod(torch.cuda.make_graphed_callables)  # type: ignore[assignment]
+    """What records a region's CUDA graphs (see :class:`~asap_robotics.rl.graphed.GraphedLoss`)."""
 
     def __init__(
         self,
@@ -257,7 +259,9 @@ class SmoothPPO(PPO):
                 return {**{name: term.detach() for name, term in terms.items()}, "smoothness": weighted}
 
             graphed = GraphedLoss(
-                logged_and_trained, constants=lambda: tuple(self.smoothness_weights.items())
+                logged_and_trained,
+                constants=lambda: tuple(self.smoothness_weights.items()),
+                capture=self.graph_capture,
             )
 
             @functools.wraps(loss_function)
