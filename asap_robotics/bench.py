@@ -261,7 +261,7 @@ def asap_terms_difference(reference: Any, other: Any, device: str, calls: int = 
     generator = torch.Generator(device=device).manual_seed(0)
     batch, hidden_dim, action_dim = 1024, 64, 7
     head = torch.nn.Linear(hidden_dim, action_dim, device=device)
-    heads = {id(reference): copy.deepcopy(head), id(other): copy.deepcopy(head)}
+    heads = [copy.deepcopy(head), copy.deepcopy(head)]  # one per algorithm, kept across calls
     worst = {"terms": 0.0, "gradients": 0.0}
     for _ in range(calls):
         stacked = torch.randn(3 * batch, action_dim, device=device, generator=generator)
@@ -269,9 +269,8 @@ def asap_terms_difference(reference: Any, other: Any, device: str, calls: int = 
         valid_t1 = torch.rand(batch, device=device, generator=generator) > 0.2
         valid_t2 = valid_t1 & (torch.rand(batch, device=device, generator=generator) > 0.2)
         results = []
-        for alg in (reference, other):
+        for alg, predictor in zip((reference, other), heads, strict=True):
             leaves = [stacked.clone().requires_grad_(), hidden.clone().requires_grad_()]
-            predictor = heads[id(alg)]
             predictor.zero_grad(set_to_none=True)
             terms = alg._asap_losses(*leaves, predictor, valid_t1, valid_t2, "reference", 1e-4)
             terms["smoothness"].backward()
