@@ -245,11 +245,6 @@ class SmoothPPO(PPO):
         warning says so and the region runs eagerly from then on: same numbers, more launches.
         """
 
-        @functools.wraps(loss_function)
-        def with_weighted_sum(*args: P.args, **kwargs: P.kwargs) -> dict[str, torch.Tensor]:
-            terms = loss_function(*args, **kwargs)
-            return {**terms, "smoothness": weighted_sum(terms, self.smoothness_weights)}
-
         if self.graph_smoothness:
 
             def logged_and_trained(*args: P.args) -> dict[str, torch.Tensor]:
@@ -275,6 +270,11 @@ class SmoothPPO(PPO):
 
             replayed.runs_as = "cuda_graphs"  # type: ignore[attr-defined]
             return replayed
+
+        @functools.wraps(loss_function)
+        def with_weighted_sum(*args: P.args, **kwargs: P.kwargs) -> dict[str, torch.Tensor]:
+            terms = loss_function(*args, **kwargs)
+            return {**terms, "smoothness": weighted_sum(terms, self.smoothness_weights)}
 
         if not self.compile_smoothness:
             with_weighted_sum.runs_as = "eager"  # type: ignore[attr-defined]
