@@ -279,7 +279,12 @@ class Env(VecEnv):
         for command in self.commands.values():
             command.update_metrics()
 
-        self._reset(self._dones, refresh_frames=self.cfg.refresh_frames_after_reset)
+        # ``_reset`` spelled out: torch.compile splits its graph at each Warp call in every frame on the
+        # stack, so a Warp call from a nested method cuts the compiled step into more, unfused pieces.
+        self.sim.reset(self._dones)
+        self._start_episodes(self._dones)
+        if self.cfg.refresh_frames_after_reset:
+            self.sim.kinematics()
         for command in self.commands.values():
             command.step(self.step_dt)
         self._apply_interval_events()
@@ -350,8 +355,15 @@ class Env(VecEnv):
         ``refresh_frames=False`` leaves the body and site poses of the reset worlds stale until the next
         physics step (see ``EnvConfig.refresh_frames_after_reset``).
         """
-        self._record_finished(mask)
         self.sim.reset(mask)
+        self._start_episodes(mask)
+        if refresh_frames:
+            # Observations of the new episode may read body poses: recompute them from the new joint state.
+            self.sim.kinematics()
+
+    def _start_episodes(self, mask: torch.Tensor) -> None:
+        """The torch side of a reset, after the simulation's: records, initial states, commands, timers."""
+        self._record_finished(mask)
         for entity in self.entities.values():
             entity.reset(mask)
         for event in self.cfg.events.values():
@@ -367,9 +379,6 @@ class Env(VecEnv):
         for name in self._interval_ranges:
             self._restart_interval(name, mask)
         self.episode_length_buf.masked_fill_(mask, 0)
-        if refresh_frames:
-            # Observations of the new episode may read body poses: recompute them from the new joint state.
-            self.sim.kinematics()
 
     def _apply_interval_events(self) -> None:
         for name in self._interval_ranges:
