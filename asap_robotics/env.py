@@ -57,10 +57,10 @@ class Env(VecEnv):
             capture_step: Record the whole env step (terms and physics) as one CUDA graph and replay it
                 (CUDA only; on the CPU only the physics is replayed, from Warp's recording). ``None``
                 reads ``ASAP_ROBOTICS_STEP_GRAPH`` (``1``/``0``); unset, it is on for CUDA devices. The
-                replay matches the eager step, and with the compiled step it is ~2x as fast: 3.36M
-                against 1.61M env steps/s on reach at 4096 worlds on an H200
-                (``results/bench_reach_h200.json``), since without it the host's kernel launches bound
-                the step.
+                replay matches the eager step and, with the compiled step, is faster since the host's
+                kernel launches no longer bound it: 3.41M against 2.87M env steps/s on reach at 4096
+                worlds on an H100 (``results/bench_reach_h100_4096.json``; 3.36M against 1.61M on an
+                H200 before the rollout lost its host synchronizations).
             compile_step: Run the torch part of the step (actions, terms, resets, observations) through
                 ``torch.compile``, which fuses its ~200 small kernels into a few; the Warp calls stay as
                 they are. ``None`` reads ``ASAP_ROBOTICS_COMPILE_STEP`` (``1``/``0``); unset, it is on
