@@ -60,7 +60,7 @@ class Env(VecEnv):
                 replay matches the eager step and, with the compiled step, is faster since the host's
                 kernel launches no longer bound it: 3.41M against 2.87M env steps/s on reach at 4096
                 worlds on an H100 (``results/bench_reach_h100_4096.json``; 3.36M against 1.61M on an
-                H200 before the rollout lost its host synchronizations).
+                H200 with an earlier version, ``results/bench_reach_h200.json``).
             compile_step: Run the torch part of the step (actions, terms, resets, observations) through
                 ``torch.compile``, which fuses its ~200 small kernels into a few; the Warp calls stay as
                 they are. ``None`` reads ``ASAP_ROBOTICS_COMPILE_STEP`` (``1``/``0``); unset, it is on
