@@ -11,7 +11,9 @@
 #   bash benchmarks/device_session.sh seeds 450           # reach PPO/ASAP x 3 seeds, 450 s, resumable
 #   bash benchmarks/device_session.sh tasks 470           # lift, repose, anymal_rough: PPO and ASAP, seed 42,
 #                                                         # all six side by side, 470 s, resumable
-#                                                         # (carry runs/device/*.tar.gz from the last call)
+#                                                         # (carry runs/device/*.tar.gz from the last call;
+#                                                         # TASKS= narrows, TASK_ITERATIONS="lift:1282" stops
+#                                                         # a task's runs there, e.g. to equalize them)
 #   bash benchmarks/device_session.sh training 540        # every task at its reference count, then reach at
 #                                                         # 1024/8192/16384, then the update profile at 4096:
 #                                                         # env, update (eager/captured, checked) and training
@@ -151,9 +153,12 @@ print('$task: step graph ok')" > "/tmp/task_runs/$task.smoke" 2>&1 &
     tail -n 1 "/tmp/task_runs/$task.smoke" | cut -c1-300
     extra=; grep -q "as a CUDA graph failed" "/tmp/task_runs/$task.smoke" && extra="-- --no-step-graph"
     archive=; [ -f "runs/device/$task.tar.gz" ] && archive="--archive-in runs/device/$task.tar.gz"
+    iterations=; for item in ${TASK_ITERATIONS:-}; do
+      [ "${item%%:*}" = "$task" ] && iterations="--max-iterations ${item##*:}"
+    done
     python benchmarks/seeds.py --task "$task" --algos ppo asap --seeds 42 --num-envs "$(num_envs "$task")" \
       --root "/tmp/task_runs/$task" $archive --archive-out "$OUT/$task.tar.gz" --budget-s "$budget" \
-      --grace-s 40 $extra > "/tmp/task_runs/$task.log" 2>&1 &
+      $iterations --grace-s 40 $extra > "/tmp/task_runs/$task.log" 2>&1 &
   done
   wait
   for task in ${TASKS:-lift repose anymal_rough}; do

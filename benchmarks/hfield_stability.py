@@ -12,6 +12,11 @@ Measured on the Warp CPU device (MuJoCo-Warp 4.0.0): the plane and 0.1 m prisms 
 terrain's single heightfield itself, 43 (up to 97), where C MuJoCo on the same scene gave none (27 at
 most). This is what broke ANYmal's first GPU trainings (~100 worlds reset per iteration for a blown-up
 state, episode returns down to −2800 from the joint-acceleration penalty of the near-blow-ups).
+
+The terrain now has one heightfield per tile, each spanning only its tile's heights (0.75 m at most) over
+a 0.1 m base, pits on a flat floor inside a frame of boxes, and a border of boxes. The training env itself
+under random actions (64 worlds × 300 env steps, Warp CPU device): non-finite states 9 → 0, world-steps
+above 30 rad/s 283 → 3, fastest joint 833 → 44 rad/s (``tests/test_anymal.py`` keeps a smaller version).
 """
 
 from __future__ import annotations

@@ -22,7 +22,8 @@ curriculum, a camera that follows the robot.
 
 Differences from Isaac Lab, where MuJoCo differs:
 - Actuators: Isaac Lab's documented DC-motor alternative to its actuator network (``robots.anymal_c``).
-- Terrain: stairs are boxes, grid boxes, noise and slopes a heightfield (see :mod:`asap_robotics.terrain`).
+- Terrain: stairs are boxes, grid boxes, noise and slopes a heightfield per tile (see
+  :mod:`asap_robotics.terrain`).
 - Collisions: only the feet, the lower and upper shanks, the thighs and the trunk's three main boxes touch
   the terrain (19 geoms); the robot has no self-collisions (Isaac Lab: off as well for ANYmal).
 - Friction: Isaac Lab multiplies the terrain's 1.0 by the robot's static 0.8 / dynamic 0.6; MuJoCo has one

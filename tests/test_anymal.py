@@ -110,6 +110,23 @@ def test_default_targets_stand_on_a_flat_tile_for_two_seconds() -> None:
     assert env.sensors["feet_contact"].in_contact.all()
 
 
+def test_random_actions_on_the_rough_grid_stay_finite_and_slow() -> None:
+    """The training env (DR, pushes, curriculum starts) under random actions: no world blows up.
+
+    With one heightfield for the whole grid (2.3 m of prisms under the flat ground) this gave ~1.5 % of
+    world-steps above 30 rad/s, joints up to 830 rad/s and non-finite states within 300 steps; tile
+    heightfields give a few steps above 30 and none above ~45 (see ``benchmarks/hfield_stability.py``).
+    """
+    env = tasks.make_env("anymal_rough", num_envs=32, device="cpu", seed=1)
+    generator = torch.Generator().manual_seed(0)
+    fastest = 0.0
+    for _ in range(150):
+        env.step(torch.randn(32, 12, generator=generator))
+        fastest = max(fastest, float(env.sim.qvel.abs().max()))
+    assert int(env.non_finite_resets) == 0
+    assert fastest < 100.0, fastest
+
+
 def test_a_dropped_robot_lands_with_the_air_time_it_spent_in_the_air() -> None:
     env = anymal_env(1, configure=nominal)
     place(env, FLAT.unsqueeze(0))

@@ -92,11 +92,11 @@ def test_columns_follow_the_proportions_and_rows_the_difficulty() -> None:
 def test_box_count(capsys: pytest.CaptureFixture[str]) -> None:
     terrain = generate_terrain(rough_terrain_config())
     stair_tiles = 10 * COLUMN_COUNTS["pyramid_stairs"]
-    # A pyramid is one stacked box per level (steps + platform); a pit four per level.
-    assert terrain.num_boxes == stair_tiles * (STEPS + 1) + stair_tiles * 4 * STEPS == 1240
-    assert len(terrain.geom_names) == terrain.num_boxes + 1
+    # A pyramid is one stacked box per level (steps + platform); a pit four per level and its border.
+    assert terrain.num_boxes == stair_tiles * (STEPS + 1) + stair_tiles * 4 * (STEPS + 1) == 1400
+    assert len(terrain.geom_names) == 200 + 4 + terrain.num_boxes  # a heightfield per tile, the border
     with capsys.disabled():
-        print(f"\nrough terrain 10 x 20: {terrain.num_boxes} boxes + 1 heightfield {terrain.heights.shape}")
+        print(f"\nrough terrain 10 x 20: {terrain.num_boxes} boxes, heightfields {terrain.heights.shape}")
 
 
 def test_height_at_matches_mujoco_rays(rough: tuple[Terrain, mujoco.MjModel, mujoco.MjData]) -> None:
@@ -146,16 +146,8 @@ def test_stairs_have_the_specified_steps(
             np.testing.assert_allclose(z[on_tread], levels[k + 1], atol=1e-9, err_msg=f"tread {k}")
         np.testing.assert_allclose(z[r > 3.002], 0.0, atol=1e-6)
         risers = r[np.flatnonzero(np.abs(np.diff(z)) > 1e-3)]
-        # Every riser is vertical (one 1 mm sample wide) at its edge, except the pit's top one, which
-        # is the heightfield's edge: a ramp over the last 1/(steps + 1) of a 0.1 m cell.
-        vertical = risers[risers < 2.95]
-        assert len(vertical) == STEPS
-        np.testing.assert_allclose(vertical, edges[:-1], atol=0.0012)
-        top = risers[risers >= 2.95]
-        if sign > 0:
-            np.testing.assert_allclose(top, [3.0], atol=0.0012)
-        else:
-            assert top.min() > 3.0 - 0.1 / (STEPS + 1) - 0.002 and top.max() < 3.0
+        # Every riser is vertical (one 1 mm sample wide) at its edge.
+        np.testing.assert_allclose(risers, edges, atol=0.0012)
 
 
 def test_origins_lie_on_the_surface() -> None:
@@ -171,8 +163,7 @@ def test_origins_lie_on_the_surface() -> None:
     # Noise tiles: Isaac Lab's origin is the highest vertex in the central 2 m window, above the centre.
     assert (terrain.origins[..., 2][noise] >= surface[noise]).all()
     for row, col in zip(*np.nonzero(noise), strict=True):
-        i0, j0 = 200 + 80 * row, 200 + 80 * col  # the tile's corner vertex
-        window = terrain.heights[i0 + 30 : i0 + 50, j0 + 30 : j0 + 50]
+        window = terrain.heights[row, col, 30:50, 30:50]
         assert terrain.origins[row, col, 2] == window.max()
 
 
@@ -195,9 +186,9 @@ def test_bad_config_is_rejected() -> None:
         generate_terrain(
             TerrainConfig(sub_terrains={"boxes": RandomGrid(proportion=1.0)}, tile_size=(8.0, 6.0))
         )
-    with pytest.raises(ValueError, match=r"inverted stairs need border_width=0\.95"):
+    with pytest.raises(ValueError, match=r"stairs need border_width=-0\.1 >= 0"):
         generate_terrain(
-            TerrainConfig(sub_terrains={"pit": PyramidStairs(1.0, inverted=True, border_width=0.95)})
+            TerrainConfig(sub_terrains={"pit": PyramidStairs(1.0, inverted=True, border_width=-0.1)})
         )
 
 
@@ -209,8 +200,9 @@ def test_geom_group_bits_and_friction_reach_the_model() -> None:
     terrain = add_terrain(spec, cfg)
     model = spec.compile()
     ids = [model.geom(name).id for name in terrain.geom_names]
-    assert model.geom_type[ids[0]] == mujoco.mjtGeom.mjGEOM_HFIELD
-    assert (model.geom_type[ids[1:]] == mujoco.mjtGeom.mjGEOM_BOX).all()
+    tiles = terrain.tile_types.size
+    assert (model.geom_type[ids[:tiles]] == mujoco.mjtGeom.mjGEOM_HFIELD).all()
+    assert (model.geom_type[ids[tiles:]] == mujoco.mjtGeom.mjGEOM_BOX).all()
     assert (model.geom_group[ids] == 3).all()
     assert (model.geom_contype[ids] == 2).all() and (model.geom_conaffinity[ids] == 4).all()
     np.testing.assert_allclose(model.geom_friction[ids], np.tile([0.7, 0.01, 0.001], (len(ids), 1)))
@@ -231,7 +223,7 @@ def test_a_dropped_sphere_rests_on_the_formula(
     places["grid platform (hfield)"] = (c[0] + 0.43, c[1] - 0.27)
     _, c = _tile_centre(terrain, "hf_pyramid_slope", 8)
     places["slope top (hfield)"] = (c[0] - 0.33, c[1] + 0.18)
-    places["border (hfield)"] = (-50.03, 91.17)
+    places["border (box)"] = (-50.03, 91.17)
 
     spec = mujoco.MjSpec()
     spec.option.timestep = 0.005

@@ -1,4 +1,4 @@
-"""A grid of sub-terrain tiles (Isaac Lab's ``TerrainGenerator``), as one heightfield plus boxes in an MjSpec.
+"""A grid of sub-terrain tiles (Isaac Lab's ``TerrainGenerator``), as heightfields and boxes in an MjSpec.
 
 Layout, as in Isaac Lab: tile (row, col) spans x in ``[-rows sx/2 + row sx, ... + sx]`` and y in
 ``[-cols sy/2 + col sy, ... + sy]`` (rows along x are the difficulty levels, columns along y the types),
@@ -10,13 +10,19 @@ Random mode (play): each tile, in row-major order, draws its type from the propo
 difficulty from U(lo, hi). Every random number comes from one ``np.random.default_rng(seed)``, so a
 terrain is a function of its config.
 
-In the spec: one ``mjGEOM_HFIELD`` geom for the whole grid and border (its vertices are the tiles'
-vertices; neighbouring tiles share their edge vertices, which are all at z = 0) and one ``mjGEOM_BOX``
-per stair box, all in geom group ``geom_group`` with the given collision bits and friction, named
-``<name>`` (the heightfield) and ``<name>_box<i>``. MuJoCo splits each heightfield cell along the diagonal
-from (x0, y0) to (x1, y1), as Isaac Lab triangulates its meshes; :meth:`Terrain.height_at` interpolates
-the same triangles and takes the highest box top above them, which is the surface MuJoCo collides with
-and casts rays against.
+In the spec: one ``mjGEOM_HFIELD`` geom per tile (``<name>_<row>_<col>``), four boxes for the flat border
+(``<name>_border<i>``, top at z = 0) and one ``mjGEOM_BOX`` per stair box (``<name>_box<i>``), all in geom
+group ``geom_group`` with the given collision bits and friction. MuJoCo splits each heightfield cell along
+the diagonal from (x0, y0) to (x1, y1), as Isaac Lab triangulates its meshes; :meth:`Terrain.height_at`
+interpolates the same triangles and takes the highest box top above them, which is the surface MuJoCo
+collides with and casts rays against.
+
+Why a heightfield per tile: MuJoCo collides a heightfield as one triangular prism per half cell, from
+``HFIELD_BASE`` below the field's lowest vertex up to the surface, and MuJoCo-Warp's float32 convex
+collision of a foot with tall prisms gives wrong contacts often enough to blow a legged robot up
+(``benchmarks/hfield_stability.py``). One field for the whole grid spans its deepest pit to its highest
+slope, 2.3 m, so the prisms under the flat ground were 2.3 m + base tall; a field per tile spans only that
+tile (0.4 m on grid boxes, 0.75 m at most on the slopes, flat under stairs and pits).
 """
 
 from __future__ import annotations
@@ -37,8 +43,10 @@ from asap_robotics.terrain.sub_terrains import (
     TileGrid,
 )
 
-# Depth of the heightfield's solid base below its lowest vertex, m (MuJoCo's hfield size[3]).
-_HFIELD_BASE = 1.0
+HFIELD_BASE = 0.1
+"""Depth of each tile heightfield's solid base below its lowest vertex, m (MuJoCo's hfield size[3])."""
+# Depth of the border boxes below z = 0, m.
+_BORDER_DEPTH = 1.0
 # Elevation range given to MuJoCo for a flat heightfield, which must be positive.
 _MIN_ELEVATION = 1e-6
 
@@ -68,7 +76,8 @@ class TerrainConfig:
     seed: int = 0
     """Seed of the generator's random numbers."""
     name: str = "terrain"
-    """Name of the heightfield asset and geom; the boxes are ``<name>_box<i>``."""
+    """Prefix of the terrain's geoms: ``<name>_<row>_<col>`` (tile heightfields), ``<name>_border<i>``,
+    ``<name>_box<i>``."""
     geom_group: int = 2
     """MuJoCo geom group of every terrain geom (ray casts select the terrain with it)."""
     contype: int = 1
@@ -125,18 +134,27 @@ class Terrain:
     """``(rows, cols, 3)``: each tile's centre, z = its origin height (Isaac Lab's ``terrain_origins``:
     the platform or surface there; on noise tiles the highest vertex within 1 m of the centre)."""
     heights: np.ndarray
-    """``(nx, ny)`` heightfield vertex heights, m, x-major: vertex (i, j) is at ``xmin + i horizontal_scale``,
-    ``ymin + j horizontal_scale`` (see ``extent``)."""
+    """``(rows, cols, tnx, tny)`` vertex heights of each tile's heightfield, m, x-major: vertex (i, j) of
+    tile (row, col) is at ``tile_corner(row, col) + (i, j) horizontal_scale``."""
     boxes: np.ndarray
     """``(num_boxes, 6)`` stair boxes (xmin, xmax, ymin, ymax, zmin, zmax) in world coordinates, m."""
     box_tiles: np.ndarray
     """``(num_boxes,)`` the flat tile index ``row * cols + col`` of each box (boxes never cross tiles)."""
+    border_boxes: np.ndarray
+    """``(4, 6)`` the flat border around the grid as boxes, top at z = 0, same layout as ``boxes``."""
     geom_names: tuple[str, ...] = field(init=False)
-    """The terrain's geom names in the spec: the heightfield first, then the boxes in ``boxes`` order."""
+    """The terrain's geom names in the spec: the tile heightfields in row-major order, the border boxes,
+    then the stair boxes in ``boxes`` order."""
 
     def __post_init__(self) -> None:
         name = self.config.name
-        object.__setattr__(self, "geom_names", (name, *(f"{name}_box{i}" for i in range(len(self.boxes)))))
+        rows, cols = self.tile_types.shape
+        names = (
+            *(f"{name}_{row}_{col}" for row in range(rows) for col in range(cols)),
+            *(f"{name}_border{i}" for i in range(len(self.border_boxes))),
+            *(f"{name}_box{i}" for i in range(len(self.boxes))),
+        )
+        object.__setattr__(self, "geom_names", names)
 
     @property
     def num_boxes(self) -> int:
@@ -151,37 +169,50 @@ class Terrain:
 
     @property
     def extent(self) -> tuple[float, float, float, float]:
-        """(xmin, xmax, ymin, ymax) of the heightfield, border included, m."""
+        """(xmin, xmax, ymin, ymax) of the terrain, border included, m."""
         rx, ry = _half_extent(self.config)
         return (-rx, rx, -ry, ry)
 
-    def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """The terrain's surface height at world (x, y), m; NaN outside the heightfield.
+    def tile_corner(self, row: int, col: int) -> tuple[float, float]:
+        """World (x, y) of tile (row, col)'s corner with the smallest coordinates, m."""
+        cfg = self.config
+        xmin, _, ymin, _ = self.extent
+        return (
+            xmin + cfg.border_width + row * cfg.tile_size[0],
+            ymin + cfg.border_width + col * cfg.tile_size[1],
+        )
 
-        The heightfield's triangles interpolated as MuJoCo splits them, maxed with the tops of the boxes
-        that contain the point (edges included).
+    def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The terrain's surface height at world (x, y), m; NaN outside the terrain.
+
+        On a tile, its heightfield's triangles interpolated as MuJoCo splits them (a point on the seam of
+        two tiles belongs to the one with the larger index; both are at z = 0 there), maxed with the tops
+        of the boxes that contain the point (edges included); on the border, 0.
         """
         x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
         cfg = self.config
         xmin, xmax, ymin, ymax = self.extent
         scale = cfg.horizontal_scale
-        nx, ny = self.heights.shape
-        fx, fy = (x - xmin) / scale, (y - ymin) / scale
-        i = np.clip(np.floor(fx).astype(int), 0, nx - 2)
-        j = np.clip(np.floor(fy).astype(int), 0, ny - 2)
+        gx, gy = x - xmin - cfg.border_width, y - ymin - cfg.border_width  # from the grid's corner
+        row = np.floor(gx / cfg.tile_size[0]).astype(int)
+        col = np.floor(gy / cfg.tile_size[1]).astype(int)
+        in_grid = (row >= 0) & (row < cfg.num_rows) & (col >= 0) & (col < cfg.num_cols)
+        row, col = np.where(in_grid, row, 0), np.where(in_grid, col, 0)
+        tnx, tny = self.heights.shape[2:]
+        fx, fy = (gx - row * cfg.tile_size[0]) / scale, (gy - col * cfg.tile_size[1]) / scale
+        i = np.clip(np.floor(fx).astype(int), 0, tnx - 2)
+        j = np.clip(np.floor(fy).astype(int), 0, tny - 2)
         u, v = fx - i, fy - j
-        h00, h10 = self.heights[i, j], self.heights[i + 1, j]
-        h01, h11 = self.heights[i, j + 1], self.heights[i + 1, j + 1]
+        h00, h10 = self.heights[row, col, i, j], self.heights[row, col, i + 1, j]
+        h01, h11 = self.heights[row, col, i, j + 1], self.heights[row, col, i + 1, j + 1]
         upper = v >= u  # the triangle (x0, y0), (x0, y1), (x1, y1)
         surface = np.where(
             upper, h00 + u * (h11 - h01) + v * (h01 - h00), h00 + u * (h10 - h00) + v * (h11 - h10)
         )
+        surface = np.where(in_grid, surface, 0.0)
 
         if self.num_boxes:
             table = self._boxes_by_tile
-            row = np.floor((x - xmin - cfg.border_width) / cfg.tile_size[0]).astype(int)
-            col = np.floor((y - ymin - cfg.border_width) / cfg.tile_size[1]).astype(int)
-            in_grid = (row >= 0) & (row < cfg.num_rows) & (col >= 0) & (col < cfg.num_cols)
             candidates = table[np.where(in_grid, row * cfg.num_cols + col, 0)]  # (..., kmax, 5)
             px, py = x[..., None], y[..., None]
             inside = (
@@ -271,26 +302,27 @@ def generate_terrain(cfg: TerrainConfig) -> Terrain:
             tile_types[row, col], difficulty[row, col] = kind, level
             tiles[row, col] = subs[kind].generate(level, rng, grid)
 
-    tile_nx, tile_ny = grid.shape[0] - 1, grid.shape[1] - 1
-    border = _cells(cfg.border_width, cfg.horizontal_scale, "border_width")
-    heights = np.zeros((rows * tile_nx + 2 * border + 1, cols * tile_ny + 2 * border + 1))
+    heights = np.zeros((rows, cols, *grid.shape))
     half_x, half_y = _half_extent(cfg)
     origins = np.zeros((rows, cols, 3))
     boxes, box_tiles = [], []
     for (row, col), tile in tiles.items():
-        edges = np.concatenate([tile.heights[[0, -1], :].ravel(), tile.heights[:, [0, -1]].ravel()])
-        if np.any(edges != 0):
-            raise ValueError(
-                f"sub-terrain {names[tile_types[row, col]]!r} must be at z = 0 on its tile's edges"
-            )
-        i0, j0 = border + row * tile_nx, border + col * tile_ny
-        heights[i0 : i0 + tile_nx + 1, j0 : j0 + tile_ny + 1] = tile.heights
+        heights[row, col] = tile.heights
         x0 = -half_x + cfg.border_width + row * cfg.tile_size[0]
         y0 = -half_y + cfg.border_width + col * cfg.tile_size[1]
         origins[row, col] = (x0 + cfg.tile_size[0] / 2, y0 + cfg.tile_size[1] / 2, tile.origin_z)
         if len(tile.boxes):
             boxes.append(tile.boxes + np.array([x0, x0, y0, y0, 0.0, 0.0]))
             box_tiles.append(np.full(len(tile.boxes), row * cols + col))
+    # The border frame: two full-length strips along x, two between them along y.
+    gx, gy = half_x - cfg.border_width, half_y - cfg.border_width
+    border = [
+        (-half_x, half_x, -half_y, -gy),
+        (-half_x, half_x, gy, half_y),
+        (-half_x, -gx, -gy, gy),
+        (gx, half_x, -gy, gy),
+    ]
+    border_boxes = np.array([(*b, -_BORDER_DEPTH, 0.0) for b in border if b[1] > b[0] and b[3] > b[2]])
     return Terrain(
         config=cfg,
         type_names=names,
@@ -300,48 +332,59 @@ def generate_terrain(cfg: TerrainConfig) -> Terrain:
         heights=heights,
         boxes=np.concatenate(boxes) if boxes else np.zeros((0, 6)),
         box_tiles=np.concatenate(box_tiles) if box_tiles else np.zeros(0, dtype=int),
+        border_boxes=border_boxes.reshape(-1, 6),
     )
 
 
 def add_terrain(spec: mujoco.MjSpec, cfg: TerrainConfig | Terrain) -> Terrain:
-    """Add a terrain to ``spec``'s worldbody: one heightfield and its stair boxes.
+    """Add a terrain to ``spec``'s worldbody: a heightfield per tile, the border and the stair boxes.
 
     ``cfg`` is a config (generated here) or an already generated :class:`Terrain` (the env generates it
     once, for its origins, and the task's scene adds that one).
     """
     terrain = cfg if isinstance(cfg, Terrain) else generate_terrain(cfg)
     cfg = terrain.config
-    low, high = float(terrain.heights.min()), float(terrain.heights.max())
-    elevation = max(high - low, _MIN_ELEVATION)
-    half_x, half_y = _half_extent(cfg)
-    nx, ny = terrain.heights.shape
-    # MuJoCo rescales hfield data to [0, 1]; give it [0, 1] so that elevation * data + low is the height.
-    # Its rows run along y and its columns along x: the transpose of our x-major array.
-    spec.add_hfield(
-        name=cfg.name,
-        nrow=ny,
-        ncol=nx,
-        size=[half_x, half_y, elevation, _HFIELD_BASE],
-        userdata=((terrain.heights - low) / elevation).T.astype(np.float32).ravel(),
-    )
     common = dict(
         group=cfg.geom_group, contype=cfg.contype, conaffinity=cfg.conaffinity, friction=list(cfg.friction)
     )
-    spec.worldbody.add_geom(
-        name=cfg.name,
-        type=mujoco.mjtGeom.mjGEOM_HFIELD,
-        hfieldname=cfg.name,
-        pos=[0.0, 0.0, low],
-        rgba=list(cfg.rgba),
-        **common,
-    )
-    for name, (x0, x1, y0, y1, z0, z1) in zip(terrain.geom_names[1:], terrain.boxes, strict=True):
+    rows, cols, nx, ny = terrain.heights.shape
+    half_tile = (cfg.tile_size[0] / 2, cfg.tile_size[1] / 2)
+    names = iter(terrain.geom_names)
+    for row in range(rows):
+        for col in range(cols):
+            heights = terrain.heights[row, col]
+            low = float(heights.min())
+            elevation = max(float(heights.max()) - low, _MIN_ELEVATION)
+            name = next(names)
+            # MuJoCo rescales hfield data to [0, 1]; give it [0, 1] so that elevation * data + low is the
+            # height. Its rows run along y and its columns along x: the transpose of our x-major array.
+            spec.add_hfield(
+                name=name,
+                nrow=ny,
+                ncol=nx,
+                size=[*half_tile, elevation, HFIELD_BASE],
+                userdata=((heights - low) / elevation).T.astype(np.float32).ravel(),
+            )
+            x0, y0 = terrain.tile_corner(row, col)
+            spec.worldbody.add_geom(
+                name=name,
+                type=mujoco.mjtGeom.mjGEOM_HFIELD,
+                hfieldname=name,
+                pos=[x0 + half_tile[0], y0 + half_tile[1], low],
+                rgba=list(cfg.rgba),
+                **common,
+            )
+    for box, rgba in (
+        *((b, cfg.rgba) for b in terrain.border_boxes),
+        *((b, cfg.box_rgba) for b in terrain.boxes),
+    ):
+        x0, x1, y0, y1, z0, z1 = box
         spec.worldbody.add_geom(
-            name=name,
+            name=next(names),
             type=mujoco.mjtGeom.mjGEOM_BOX,
             pos=[(x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2],
             size=[(x1 - x0) / 2, (y1 - y0) / 2, (z1 - z0) / 2],
-            rgba=list(cfg.box_rgba),
+            rgba=list(rgba),
             **common,
         )
     return terrain

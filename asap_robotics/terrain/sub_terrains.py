@@ -1,8 +1,9 @@
 """The six sub-terrains of Isaac Lab's rough mix, each as a config that generates one tile.
 
 A tile is a grid of ``size / horizontal_scale + 1`` vertices per axis (x-major, the first index along x),
-with its corner at (0, 0) and its four edges at z = 0, so that tiles join into one heightfield. What the
-heightfield cannot carry (vertical stair faces) comes back as boxes in the same tile coordinates.
+with its corner at (0, 0); it becomes one heightfield of its own, so its edges may sit at any height (the
+sub-terrains keep the ground at z = 0 where they meet their neighbours). What the heightfield cannot carry
+(vertical stair faces) comes back as boxes in the same tile coordinates.
 Difficulty d in [0, 1] interpolates each parameter range linearly, ``lo + d (hi - lo)``, as in Isaac Lab.
 
 The rules (step counts, border pixels, the origin window, the pyramid-slope formula) follow Isaac Lab's
@@ -57,7 +58,7 @@ class Tile:
     """One generated sub-terrain."""
 
     heights: np.ndarray
-    """``TileGrid.shape`` vertex heights, m; zero on the tile's edges."""
+    """``TileGrid.shape`` vertex heights, m."""
     boxes: np.ndarray
     """``(k, 6)`` boxes (xmin, xmax, ymin, ymax, zmin, zmax), m, tile coordinates; ``(0, 6)`` if none."""
     origin_z: float
@@ -103,11 +104,9 @@ class PyramidStairs(SubTerrain):
 
     Pyramid: one solid box per level, stacked (level k spans z in [k h, (k+1) h] over the square of
     half-width ``inner/2 - k step_width``; the last level is the platform): steps + 1 boxes, every riser
-    vertical. Pit: the heightfield drops to the platform's depth inside the border, and each ring's level
-    is a slab of four boxes (a pinwheel around the square hole; a ring cannot be one box): 4 steps boxes.
-    The heightfield's one-cell drop at the border edge shows only above the first ring's slab, so the
-    pit's top riser is a ramp 1/(steps + 1) of a cell wide (1.4 cm at 0.1 m cells and 6 steps, 74-86 deg)
-    instead of vertical; every other riser is a box face.
+    vertical. Pit: the tile's heightfield is flat at the platform's depth, the border is a frame of four
+    boxes up to z = 0 and each ring's level a slab of four more (a pinwheel around the square hole; a ring
+    cannot be one box): 4 (steps + 1) boxes, every riser vertical.
     """
 
     step_height_range: tuple[float, float] = (0.05, 0.23)
@@ -137,13 +136,8 @@ class PyramidStairs(SubTerrain):
                 f"stairs with border_width={self.border_width}, step_width={self.step_width} and "
                 f"platform_width={self.platform_width} do not fit a {grid.size} m tile"
             )
-        cells = self.border_width / grid.horizontal_scale
-        if self.inverted and (abs(cells - round(cells)) > 1e-6 or round(cells) < 1):
-            # The pit's heightfield edge must fall on a vertex line inside the border (see the docstring).
-            raise ValueError(
-                f"inverted stairs need border_width={self.border_width} to be a positive multiple of "
-                f"horizontal_scale={grid.horizontal_scale}"
-            )
+        if self.border_width < 0:
+            raise ValueError(f"stairs need border_width={self.border_width} >= 0")
 
     def generate(self, difficulty: float, rng: np.random.Generator, grid: TileGrid) -> Tile:
         step = _lerp(self.step_height_range, difficulty)
@@ -161,21 +155,22 @@ class PyramidStairs(SubTerrain):
             return Tile(heights, np.array(boxes), (steps + 1) * step)
 
         depth = (steps + 1) * step
-        x, y = grid.coords()
-        cell = grid.horizontal_scale
-        inside_x = np.abs(x - center_x) <= half_x - cell + _EPS
-        inside_y = np.abs(y - center_y) <= half_y - cell + _EPS
-        heights[np.ix_(inside_x, inside_y)] = -depth
+        heights[:] = -depth
+        # The border frame first (hole: the stairs' square), then ring k's slab from the floor to its tread.
+        holes = [(half_x, half_y, center_x, center_y, 0.0)]
         for k in range(steps):
-            top, bottom = -(k + 1) * step, -(k + 2) * step
-            ix, iy = half_x - (k + 1) * self.step_width, half_y - (k + 1) * self.step_width  # the ring's hole
+            inset = (k + 1) * self.step_width
+            holes.append((half_x - inset, half_y - inset, half_x, half_y, -(k + 1) * step))
+        if self.border_width == 0:
+            holes.pop(0)
+        for hole_x, hole_y, outer_x, outer_y, top in holes:
             for x0, x1, y0, y1 in (  # a pinwheel of four strips covers the square ring exactly once
-                (ix, half_x, -half_y, iy),
-                (-ix, half_x, iy, half_y),
-                (-half_x, -ix, -iy, half_y),
-                (-half_x, ix, -half_y, -iy),
+                (hole_x, outer_x, -outer_y, hole_y),
+                (-hole_x, outer_x, hole_y, outer_y),
+                (-outer_x, -hole_x, -hole_y, outer_y),
+                (-outer_x, hole_x, -outer_y, -hole_y),
             ):
-                boxes.append((center_x + x0, center_x + x1, center_y + y0, center_y + y1, bottom, top))
+                boxes.append((center_x + x0, center_x + x1, center_y + y0, center_y + y1, -depth, top))
         return Tile(heights, np.array(boxes), -depth)
 
 
