@@ -122,6 +122,18 @@ def parse_play_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--width", type=int, default=640, help="video width in pixels, even (default 640)")
     p.add_argument("--height", type=int, default=480, help="video height in pixels, even (default 480)")
     p.add_argument("--tile", type=int, default=1, help="render the first N worlds in a grid (default 1)")
+    p.add_argument(
+        "--sub-terrain",
+        metavar="NAME",
+        help="start every world on tiles of this sub-terrain type (tasks with a terrain, e.g. anymal_rough's "
+        "pyramid_stairs_inv: stairs up out of a pit)",
+    )
+    p.add_argument(
+        "--terrain-level",
+        type=int,
+        metavar="N",
+        help="difficulty row of those tiles (default: the highest level training starts at)",
+    )
     return p.parse_args(argv)
 
 
@@ -182,8 +194,12 @@ def play(args: argparse.Namespace) -> int:
     want_video = not args.eval or args.video is not None
     if want_video:
         check_video_size(args.width, args.height)
+    if args.terrain_level is not None and args.sub_terrain is None:
+        raise ValueError("--terrain-level picks the row of --sub-terrain's tiles; give --sub-terrain too")
     policy = load_policy(args.checkpoint, args.num_envs, args.device, args.seed, args.observation_noise)
     env = policy.env
+    if args.sub_terrain is not None:
+        env.start_on_sub_terrain(args.sub_terrain, args.terrain_level)
     if args.export:
         onnx_path, torchscript_path = export_policy(policy.actor, policy.run_dir)
         print(

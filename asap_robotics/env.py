@@ -409,6 +409,40 @@ class Env(VecEnv):
         for term in self.cfg.curriculum.values():
             term.func(self, **term.params)
 
+    def start_on_sub_terrain(self, name: str, level: int | None = None) -> None:
+        """Start new episodes in every world on tiles of sub-terrain ``name``, the curriculum frozen there
+        (a video or an evaluation of one terrain type, e.g. stairs).
+
+        ``level``: the row (difficulty) of the tiles, clamped to the grid; default the highest start level
+        of training (``EnvConfig.terrain_max_init_level``). On a terrain of random tiles, the envs take the
+        tiles of that type in turn, hardest first, and ``level`` is ignored.
+        """
+        if self.terrain is None or self.terrain_levels is None:
+            raise ValueError(f"sub-terrain {name!r} asked for, but this task has no terrain")
+        names = self.terrain.type_names
+        if name not in names:
+            raise ValueError(f"unknown sub-terrain {name!r}; choose one of: {', '.join(names)}")
+        rows, cols = np.nonzero(self.terrain.tile_types == names.index(name))
+        if len(rows) == 0:
+            raise ValueError(f"this task's terrain has no {name!r} tile")
+        if self.terrain.config.curriculum:
+            top = self.terrain.tile_types.shape[0] - 1
+            if level is None:
+                level = top if self.cfg.terrain_max_init_level is None else self.cfg.terrain_max_init_level
+            rows, cols = np.full(1, min(max(level, 0), top)), cols[:1]
+        else:
+            order = np.argsort(-self.terrain.difficulty[rows, cols], kind="stable")
+            rows, cols = rows[order], cols[order]
+        pick = np.arange(self.num_envs) % len(rows)
+        curriculum = self.terrain_levels
+        curriculum.levels.copy_(torch.as_tensor(rows[pick], device=self.device))
+        curriculum.types.copy_(torch.as_tensor(cols[pick], device=self.device))
+        curriculum.env_origins.copy_(curriculum.origins[curriculum.levels, curriculum.types])
+        self.terrain_curriculum_active = False
+        self._reset(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        for sensor in self._sensors_before_observations:
+            sensor.update(self.step_dt)
+
     # Pipelines ---------------------------------------------------------------------------------------
 
     def _bind(self, func: Callable[..., Any], params: dict[str, Any]) -> Callable[..., Any]:

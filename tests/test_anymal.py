@@ -241,6 +241,22 @@ def test_overflow_is_reported_when_nconmax_is_too_small(capsys: pytest.CaptureFi
     assert "raise SimConfig.nconmax" in capsys.readouterr().err
 
 
+def test_episodes_can_start_on_one_sub_terrain_type() -> None:
+    env = anymal_env(3)
+    env.start_on_sub_terrain("pyramid_stairs_inv", level=3)
+    col = env.terrain.column_types.index("pyramid_stairs_inv")
+    expected = torch.as_tensor(env.terrain.origins[3, col], dtype=torch.float32).expand(3, 3)
+    torch.testing.assert_close(env.env_origins, expected)
+    assert not env.terrain_curriculum_active
+    # The new episodes start there (U(±0.5 m) around the origin), and the height scan sees the pit's floor.
+    offset = env.robot.root_pos_w[:, :2] - expected[:, :2]
+    assert (offset.abs() <= 0.5 + 1e-5).all()
+    scan = env.sensors["height_scanner"]
+    torch.testing.assert_close(scan.hit_z.median(dim=1).values, expected[:, 2], atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="unknown sub-terrain 'stairs'; choose one of: pyramid_stairs, "):
+        env.start_on_sub_terrain("stairs")
+
+
 def test_play_differs_from_training_only_in_terrain_and_pushes() -> None:
     train = tasks.get("anymal_rough").env_config(play=False)
     play = tasks.get("anymal_rough").env_config(play=True)
