@@ -444,3 +444,16 @@ def test_reach_training_return_rises(tmp_path) -> None:
     full = [h for h in history if h["mean_episode_length"] >= 359.0]
     assert len(full) > 40
     assert full[-1]["mean_return"] > full[0]["mean_return"] + 0.5, (full[0], full[-1])
+
+
+def test_a_terrain_task_records_its_mean_terrain_level_per_iteration(tmp_path) -> None:
+    run = tmp_path / "anymal"
+    args = ["--task", "anymal_rough", "--num-envs", "8", "--device", "cpu", "--max-iterations", "2"]
+    assert train.main([*args, "--run-dir", str(run)]) == 0
+    history = read_json(str(run / "metrics.json"))["history"]
+    levels = [h["Curriculum/terrain_levels"] for h in history]
+    # The last iteration's value is the mean of the levels its checkpoint saved; training starts them in
+    # [0, 5] and 48 steps move an env one level at most.
+    saved = load_checkpoint(str(run / "model_1.pt"))["infos"]["env"]["terrain_levels"].float().mean()
+    assert levels[-1] == pytest.approx(float(saved))
+    assert all(0.0 <= level <= 6.0 for level in levels)

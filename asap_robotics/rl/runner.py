@@ -6,7 +6,8 @@
   the curriculum and a mismatched checkpoint is refused with a clear message; a checkpoint that cannot
   be read is a one-line error naming the newest one beside it that can;
 - the env's fault counters (its ``Sim/*`` log entries, e.g. worlds reset for a non-finite state) per
-  iteration in the progress line (when not zero) and in the history;
+  iteration in the progress line (when not zero) and in the history, with its ``Curriculum/*`` values
+  (e.g. the mean terrain level);
 - a graceful stop: after SIGINT the current iteration finishes, a checkpoint is saved, training ends;
 - distributed training through torchrun on CUDA (NCCL) and on the CPU (gloo).
 """
@@ -38,6 +39,7 @@ RECENT_EPISODES = 100
 """How many of the latest finished episodes the mean return and length are taken over (rsl-rl's number)."""
 
 FAULT_PREFIX = "Sim/"
+CURRICULUM_PREFIX = "Curriculum/"
 """The env's log entries that count faults since its previous log (worlds reset for a non-finite or
 exploding state, contact-buffer overflows, ...): summed per iteration, never averaged."""
 
@@ -110,21 +112,25 @@ class ProgressLogger(Logger):
         self.rewbuffer.extend(self._recent_returns[:filled].tolist())
         self.lenbuffer.extend(self._recent_lengths[:filled].tolist())
 
-    def _fault_counts(self) -> dict[str, int]:
-        """Each ``Sim/*`` counter of the env's log dicts since the last iteration, summed (one transfer)."""
-        keys = list(dict.fromkeys(k for log in self.ep_extras for k in log if k.startswith(FAULT_PREFIX)))
-        if not keys:
-            return {}
-        sums = torch.stack(
-            [
-                sum(
-                    torch.as_tensor(log.get(k, 0.0), dtype=torch.float32, device=self.device).sum()
-                    for log in self.ep_extras
-                )
-                for k in keys
-            ]
+    def _iteration_figures(self) -> tuple[dict[str, int], dict[str, float]]:
+        """From the env's log dicts of this iteration, in one transfer: each ``Sim/*`` fault counter summed,
+        each ``Curriculum/*`` value (e.g. the mean terrain level) at its newest log."""
+        logs = self.ep_extras
+        faults = list(dict.fromkeys(k for log in logs for k in log if k.startswith(FAULT_PREFIX)))
+        curricula = list(dict.fromkeys(k for log in logs for k in log if k.startswith(CURRICULUM_PREFIX)))
+        if not faults and not curricula:
+            return {}, {}
+
+        def value(x: Any) -> torch.Tensor:
+            return torch.as_tensor(x, dtype=torch.float32, device=self.device).sum()
+
+        sums = [sum(value(log.get(k, 0.0)) for log in logs) for k in faults]
+        newest = [value(next(log[k] for log in reversed(logs) if k in log)) for k in curricula]
+        values = torch.stack([*sums, *newest]).tolist()
+        return (
+            {k: round(v) for k, v in zip(faults, values[: len(faults)], strict=True)},
+            dict(zip(curricula, values[len(faults) :], strict=True)),
         )
-        return {k: round(v) for k, v in zip(keys, sums.tolist(), strict=True)}
 
     def log(
         self,
@@ -142,9 +148,10 @@ class ProgressLogger(Logger):
         if self.end_of_iteration_check is not None:
             self.end_of_iteration_check()
         faults: dict[str, int] = {}
+        curricula: dict[str, float] = {}
         if self.writer is not None:
             self._gather_recent_episodes()
-            faults = self._fault_counts()  # before rsl-rl's log, which clears the env's log dicts
+            faults, curricula = self._iteration_figures()  # before rsl-rl's log clears the env's log dicts
         with contextlib.redirect_stdout(io.StringIO()):
             super().log(
                 it,
@@ -174,6 +181,7 @@ class ProgressLogger(Logger):
                 "learn_time_s": learn_time,
                 **{f"loss/{k}": float(v) for k, v in loss_dict.items()},
                 **faults,
+                **curricula,
             }
             self.history.append(record)
             # Faults only when there are any, to keep the line short.
