@@ -6,7 +6,7 @@ Several GPUs: ``torchrun --nproc_per_node N train.py ...`` (one env per process,
 
 ``--resume RUN`` continues a run as itself: task, algo, seed, env count, λ and PPO settings come from the
 run's config.json, iterations and curriculum from the checkpoint. A flag that contradicts the run is an
-error; --max-iterations, --save-interval, --device and the env-speed switches may change.
+error; --max-iterations, --save-interval, --device and the speed switches may change.
 """
 
 from __future__ import annotations
@@ -47,7 +47,10 @@ SMOOTHNESS_FLAGS: dict[str, str] = {
     "temporal_form": "form of the Grad-CAPS term L_T",
 }
 
-MAY_CHANGE_ON_RESUME = "--max-iterations, --save-interval, --device and the env-speed switches"
+MAY_CHANGE_ON_RESUME = (
+    "--max-iterations, --save-interval, --device and the speed switches (--step-graph, --compile-step, "
+    "--capture-update)"
+)
 
 
 def flag(name: str) -> str:
@@ -104,6 +107,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action=argparse.BooleanOptionalAction,
         help="torch.compile the env step's torch part (default: on with CUDA and Triton)",
     )
+    p.add_argument(
+        "--capture-update",
+        action=argparse.BooleanOptionalAction,
+        help="run each mini-batch step of the PPO update (every algo's) as one recorded CUDA graph, without "
+        "a host sync (default: on with CUDA)",
+    )
     return p.parse_args(argv)
 
 
@@ -140,6 +149,7 @@ class Session:
     device: str
     step_graph: bool | None
     compile_step: bool | None
+    capture_update: bool | None = None
     checkpoint: str | None = None
     """The checkpoint resumed from (None for the run's start)."""
     iteration: int = 0
@@ -177,6 +187,7 @@ def new_run(args: argparse.Namespace, device: str, world_size: int) -> tuple[dic
         device=device,
         step_graph=args.step_graph,
         compile_step=args.compile_step,
+        capture_update=args.capture_update,
     )
     return config, session
 
@@ -188,6 +199,7 @@ def last_session(config: dict[str, Any]) -> dict[str, Any]:
         "save_interval": config["train_cfg"]["save_interval"],
         "step_graph": config.get("step_graph"),
         "compile_step": config.get("compile_step"),
+        "capture_update": config.get("capture_update"),
     }
     return {**start, **(config.get("resumes") or [{}])[-1]}
 
@@ -239,6 +251,7 @@ def resumed_run(
         device=device,
         step_graph=latest["step_graph"] if args.step_graph is None else args.step_graph,
         compile_step=latest["compile_step"] if args.compile_step is None else args.compile_step,
+        capture_update=latest.get("capture_update") if args.capture_update is None else args.capture_update,
         iteration=iteration,
     )
     if session.max_iterations <= iteration:
@@ -344,6 +357,8 @@ def train(args: argparse.Namespace) -> Runner:
         run_dir = new_run_dir(args, config)
     cfg = copy.deepcopy(config["train_cfg"])
     cfg["save_interval"] = session.save_interval
+    if session.capture_update is not None:
+        cfg["algorithm"]["capture_update"] = session.capture_update
     seed = config["seed"] + rank
 
     torch.manual_seed(seed)
@@ -388,6 +403,7 @@ def train(args: argparse.Namespace) -> Runner:
                 max_iterations=session.max_iterations,
                 step_graph=session.step_graph,
                 compile_step=session.compile_step,
+                capture_update=session.capture_update,
                 env=to_jsonable(env.cfg),
                 resumes=[],
             )

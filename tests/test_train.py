@@ -457,3 +457,25 @@ def test_a_terrain_task_records_its_mean_terrain_level_per_iteration(tmp_path) -
     saved = load_checkpoint(str(run / "model_1.pt"))["infos"]["env"]["terrain_levels"].float().mean()
     assert levels[-1] == pytest.approx(float(saved))
     assert all(0.0 <= level <= 6.0 for level in levels)
+
+
+def test_capture_update_flag_reaches_the_algorithm_and_a_resume_may_switch_it(tmp_path, monkeypatch) -> None:
+    from asap_robotics.rl.smooth_ppo import SmoothPPO
+
+    built: list[bool] = []
+    init = SmoothPPO.__init__
+
+    def recording_init(self, *args, **kwargs) -> None:
+        init(self, *args, **kwargs)
+        built.append(self.capture_update)
+
+    monkeypatch.setattr(SmoothPPO, "__init__", recording_init)
+    run = tmp_path / "run"
+    common = ["--num-envs", "8", "--device", "cpu"]
+    assert train.main([*common, "--max-iterations", "1", "--capture-update", "--run-dir", str(run)]) == 0
+    assert train.main([*common, "--resume", str(run), "--max-iterations", "2", "--no-capture-update"]) == 0
+    assert train.main([*common, "--resume", str(run), "--max-iterations", "3"]) == 0  # keeps the last one
+    assert built == [True, False, False]  # on the CPU the default would be False: the flag decided
+    config = read_json(str(run / "config.json"))
+    assert config["capture_update"] is True
+    assert [r["capture_update"] for r in config["resumes"]] == [False, False]
