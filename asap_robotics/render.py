@@ -166,6 +166,10 @@ def open_gl_context(width: int, height: int) -> tuple[str, Any]:
 # Renderer -----------------------------------------------------------------------------------------
 
 
+NEAR_PLANE_M = 0.02
+"""Distance of the renderer's near clipping plane from the camera at most, m."""
+
+
 class SceneRenderer:
     """Renders MuJoCo states of one model offscreen into (height, width, 3) uint8 images."""
 
@@ -174,6 +178,11 @@ class SceneRenderer:
         self.model = copy.copy(model)
         self.model.vis.global_.offwidth = max(width, self.model.vis.global_.offwidth)
         self.model.vis.global_.offheight = max(height, self.model.vis.global_.offheight)
+        # MuJoCo's near clipping plane is a fraction of the model's extent: on a 120 m terrain that is
+        # over a metre, and the camera near the robot would cut it and the ground in front apart.
+        self.model.vis.map.znear = min(
+            self.model.vis.map.znear, NEAR_PLANE_M / max(self.model.stat.extent, 1e-9)
+        )
         self.width, self.height = width, height
         self.backend, self._gl = open_gl_context(
             self.model.vis.global_.offwidth, self.model.vis.global_.offheight

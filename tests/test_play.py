@@ -273,3 +273,26 @@ def test_bad_input_exits_2_with_one_line(runs: dict[str, Path], tmp_path: Path) 
     assert result.returncode == 2
     assert result.stderr.strip().splitlines()[-1].startswith("error: device 'tpu' is not available here")
     assert "Traceback" not in result.stderr
+
+
+def test_a_small_object_near_the_camera_is_drawn_in_a_scene_hundreds_of_metres_wide() -> None:
+    """MuJoCo's near plane is a fraction of the model's extent (3 m on ANYmal's terrain); the renderer keeps
+    it a few centimetres from the camera, so a robot seen from 1.5 m is drawn whole."""
+    spec = render.mujoco.MjSpec()
+    spec.worldbody.add_geom(type=render.mujoco.mjtGeom.mjGEOM_BOX, size=[150, 150, 0.1], pos=[0, 0, -0.1])
+    spec.worldbody.add_geom(
+        type=render.mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.1, 0, 0], pos=[0, 0, 0.1], rgba=[1, 0, 0, 1]
+    )
+    model = spec.compile()
+    assert model.stat.extent * model.vis.map.znear > 1.5  # MuJoCo's own near plane would cut the sphere
+    data = render.mujoco.MjData(model)
+    render.mujoco.mj_forward(model, data)
+    renderer = render.SceneRenderer(model, 160, 120)
+    try:
+        camera = render.Camera(distance=1.5, elevation=-30.0)
+        image = renderer.render(data, camera, np.zeros(3))
+    finally:
+        renderer.close()
+    pixels = image.astype(int)
+    red = (pixels[..., 0] > 40) & (pixels[..., 0] > 2 * pixels[..., 1:].max(axis=-1))
+    assert red[50:70, 70:90].sum() > 100  # the sphere, ~16 pixels wide, in the image's centre
