@@ -9,6 +9,8 @@
 #   bash benchmarks/device_session.sh issue5b 480         # bench both, then ASAP training with and without the graph
 #   bash benchmarks/device_session.sh issue5c 540         # bench both, ASAP training on the defaults, then profile
 #   bash benchmarks/device_session.sh seeds 450           # reach PPO/ASAP x 3 seeds, 450 s, resumable
+#                                                         # (ALGOS="ppo asap caps l2c2 gradcaps": all five;
+#                                                         # carry runs/device/reach_seeds.tar.gz to go on)
 #   bash benchmarks/device_session.sh tasks 470           # lift, repose, anymal_rough: PPO and ASAP, seed 42,
 #                                                         # all six side by side, 470 s, resumable
 #                                                         # (carry runs/device/*.tar.gz from the last call;
@@ -19,8 +21,8 @@
 #                                                         # env, update (eager/captured, checked) and training
 #                                                         # throughput -> $OUT/bench_training.json
 #                                                         # (TASKS="repose anymal_rough" SIZES= : only those)
-# Results come back through $OUT; run folders live in /tmp/reach_seeds while the machine is warm, and a
-# first call starts them from the checkpoints committed under results/reach_gpu_h100.
+# Results come back through $OUT; run folders live in /tmp while the machine is warm and travel between
+# machines as the archives a call writes to $OUT (carry them back as runs/device/<name>.tar.gz).
 set -u
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 ASAP_ROBOTICS_ROBOT_DATA=$PWD/.device_robots
 OUT=${OUT:-/tmp/out}
@@ -30,18 +32,14 @@ python -c "import torch, warp, mujoco, mujoco_warp, rsl_rl, tensordict, tensorbo
 python -c "import triton; print('triton', triton.__version__)" || echo "no triton: torch.compile falls back"
 
 seeds() {
-  root=/tmp/reach_seeds
-  if [ ! -d "$root" ] && [ -f reach_seeds.tar.gz ]; then tar -xzf reach_seeds.tar.gz -C /tmp; fi
-  if [ ! -d "$root" ]; then
-    mkdir -p "$root"
-    for run in results/reach_gpu_h100/*_s*/; do cp -r "$run" "$root/"; rm -rf "$root/$(basename "$run")/eval"; done
-  fi
-  python benchmarks/seeds.py --task reach --algos ppo asap --seeds 42 43 44 --root "$root" \
-    --budget-s "$1" --grace-s 30 > "$OUT/seeds.log" 2>&1
-  # The newest checkpoint of each run is enough to resume and to evaluate.
-  (cd /tmp && for run in reach_seeds/*/; do ls -v "$run"model_*.pt 2>/dev/null | head -n -1 | xargs -r rm -f; done
-   tar -czf "$OUT/reach_seeds.tar.gz" reach_seeds)
-  grep -v "^started" "$OUT/seeds.log"; tail -q -n 1 "$root"/*/train.log
+  # Reach, ALGOS (default: PPO and ASAP; #18's table: "ppo asap caps l2c2 gradcaps") x seeds 42-44, all side
+  # by side for $1 s, each resumed from runs/device/reach_seeds.tar.gz when that archive came with the call
+  # (the one this call writes to $OUT). Runs start fresh otherwise: the checkpoints under
+  # results/reach_gpu_h100 are from before the PPO baseline ran through the same loop as ASAP.
+  archive=; [ -f runs/device/reach_seeds.tar.gz ] && archive="--archive-in runs/device/reach_seeds.tar.gz"
+  python benchmarks/seeds.py --task reach --algos ${ALGOS:-ppo asap} --seeds 42 43 44 --root /tmp/reach_seeds \
+    $archive --archive-out "$OUT/reach_seeds.tar.gz" --budget-s "$1" --grace-s 30 > "$OUT/seeds.log" 2>&1
+  grep -v "^started" "$OUT/seeds.log" | tail -n 20 | cut -c1-300
 }
 
 bench() {
