@@ -35,9 +35,9 @@ def _change(base: float, other: float) -> str:
 
 def table4(results: str) -> str:
     lines = [
-        "| task | iterations | PPO re | PPO sm | ASAP re | ASAP sm | Δre | Δsm "
+        "| task | iterations | seeds | PPO re | PPO sm | ASAP re | ASAP sm | Δre | Δsm "
         "| paper PPO re / sm | paper ASAP re / sm |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, spec in tasks.TASKS.items():
         paper = spec.paper_results
@@ -46,14 +46,15 @@ def table4(results: str) -> str:
         ]
         path = os.path.join(results, name, "compare.json")
         if not os.path.isfile(path):
-            lines.append(f"| {name} | not compared yet | | | | | | | {paper_cells[0]} | {paper_cells[1]} |")
+            lines.append(f"| {name} | not compared yet | | | | | | | | {paper_cells[0]} | {paper_cells[1]} |")
             continue
         with open(path) as f:
             report = json.load(f)
         rows = {row["method"]: row for row in report["table"]}
         ppo, asap = rows.get("ppo", {}), rows.get("asap", {})
         iterations = sorted({r["iterations"] for r in report["runs"]})
-        cells = [_cell(ppo, "re"), _cell(ppo, "sm"), _cell(asap, "re"), _cell(asap, "sm")]
+        seeds = sorted({str(row.get("runs", "—")) for row in (ppo, asap) if row})
+        cells = ["/".join(seeds), _cell(ppo, "re"), _cell(ppo, "sm"), _cell(asap, "re"), _cell(asap, "sm")]
         changes = [
             _change(ppo.get(f"{k}_mean", math.nan), asap.get(f"{k}_mean", math.nan)) for k in ("re", "sm")
         ]

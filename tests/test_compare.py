@@ -73,3 +73,26 @@ def test_table_without_the_baseline_has_no_change_row(bare_task: str) -> None:
     table = format_table(rows, bare_task)
     assert "→" not in table
     assert "| L2C2 | 1 | 2.000 | 0.300 |" in table  # one run: no std over runs
+
+
+def test_table4_puts_each_compared_task_beside_the_paper(tmp_path) -> None:
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    import table4
+
+    rows = [
+        {"method": "ppo", "runs": 3, "re_mean": 2.0, "re_std": 0.5, "sm_mean": 1.0, "sm_std": 0.1},
+        {"method": "asap", "runs": 3, "re_mean": 2.5, "re_std": math.nan, "sm_mean": 0.75, "sm_std": 0.2},
+    ]
+    report = {"table": rows, "runs": [{"iterations": 500}] * 6}
+    (tmp_path / "lift").mkdir()
+    (tmp_path / "lift" / "compare.json").write_text(json.dumps(report))
+    lines = {line.split(" | ")[0].strip("| "): line for line in table4.table4(str(tmp_path)).splitlines()}
+    assert lines["lift"] == (
+        "| lift | 500 | 3 | 2.000 (0.500) | 1.000 (0.100) | 2.500 | 0.750 (0.200) | +25.0 % | -25.0 % "
+        "| 136.100 / 2.315 | 134.000 / 0.926 |"
+    )
+    assert lines["reach"].startswith("| reach | not compared yet |")
