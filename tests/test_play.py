@@ -264,6 +264,10 @@ def test_bad_input_exits_2_with_one_line(runs: dict[str, Path], tmp_path: Path) 
             play.main([path, "--eval"])
     with pytest.raises(ValueError, match="--width 161 must be a positive even number"):
         play.main([str(runs["ppo"]), "--width", "161"])
+    with pytest.raises(ValueError, match="sub-terrain 'pyramid_stairs' asked for, but this task has no"):
+        play.main([str(runs["ppo"]), "--eval", "--sub-terrain", "pyramid_stairs"])
+    with pytest.raises(ValueError, match="--terrain-level picks the row of --sub-terrain's tiles"):
+        play.main([str(runs["ppo"]), "--terrain-level", "3"])
     with pytest.raises(ValueError, match="--joint 7 is out of range: reach has 7 action dims"):
         play.main(
             ["compare", str(runs["ppo"]), "--joint", "7", "--episodes", "1", "--out", str(tmp_path / "c")]
