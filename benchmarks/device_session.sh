@@ -15,7 +15,8 @@
 #                                                         # all six side by side, 470 s, resumable
 #                                                         # (carry runs/device/*.tar.gz from the last call;
 #                                                         # TASKS= narrows, TASK_ITERATIONS="lift:1282" stops
-#                                                         # a task's runs there, e.g. to equalize them)
+#                                                         # a task's runs there, e.g. to equalize them;
+#                                                         # SEEDS="42 43 44", ALGOS="ppo asap caps gradcaps")
 #   bash benchmarks/device_session.sh training 540        # every task at its reference count, then reach at
 #                                                         # 1024/8192/16384, then the update profile at 4096:
 #                                                         # env, update (eager/captured, checked) and training
@@ -154,7 +155,7 @@ print('$task: step graph ok')" > "/tmp/task_runs/$task.smoke" 2>&1 &
     iterations=; for item in ${TASK_ITERATIONS:-}; do
       [ "${item%%:*}" = "$task" ] && iterations="--max-iterations ${item##*:}"
     done
-    python benchmarks/seeds.py --task "$task" --algos ppo asap --seeds 42 --num-envs "$(num_envs "$task")" \
+    python benchmarks/seeds.py --task "$task" --algos ${ALGOS:-ppo asap} --seeds ${SEEDS:-42} --num-envs "$(num_envs "$task")" \
       --root "/tmp/task_runs/$task" $archive --archive-out "$OUT/$task.tar.gz" --budget-s "$budget" \
       $iterations --grace-s 40 $extra > "/tmp/task_runs/$task.log" 2>&1 &
   done
