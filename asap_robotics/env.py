@@ -194,9 +194,7 @@ class Env(VecEnv):
         if any(event.mode == "startup" and event.model_fields for event in cfg.events.values()):
             self.sim.recompute_constants()
         self._last_terms: dict[str, torch.Tensor] = {}
-        self._reset(all_worlds)
-        for sensor in self._sensors_before_observations:
-            sensor.update(self.step_dt)
+        self._start_every_episode()
         self._flush_log()  # the first reset ends no episode
 
         # The step reads its actions from, and writes its results to, buffers that keep their memory, so
@@ -434,14 +432,11 @@ class Env(VecEnv):
             order = np.argsort(-self.terrain.difficulty[rows, cols], kind="stable")
             rows, cols = rows[order], cols[order]
         pick = np.arange(self.num_envs) % len(rows)
-        curriculum = self.terrain_levels
-        curriculum.levels.copy_(torch.as_tensor(rows[pick], device=self.device))
-        curriculum.types.copy_(torch.as_tensor(cols[pick], device=self.device))
-        curriculum.env_origins.copy_(curriculum.origins[curriculum.levels, curriculum.types])
+        self.terrain_levels.assign(
+            torch.as_tensor(rows[pick], device=self.device), torch.as_tensor(cols[pick], device=self.device)
+        )
         self.terrain_curriculum_active = False
-        self._reset(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
-        for sensor in self._sensors_before_observations:
-            sensor.update(self.step_dt)
+        self._start_every_episode()
 
     # Pipelines ---------------------------------------------------------------------------------------
 
@@ -511,6 +506,12 @@ class Env(VecEnv):
         if refresh_frames:
             # Observations of the new episode may read body poses: recompute them from the new joint state.
             self.sim.kinematics()
+
+    def _start_every_episode(self) -> None:
+        """Reset every world and take the sensors the first observations read."""
+        self._reset(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        for sensor in self._sensors_before_observations:
+            sensor.update(self.step_dt)
 
     def _start_episodes(self, mask: torch.Tensor) -> None:
         """The torch side of a reset, after the simulation's: records, initial states, commands, timers."""

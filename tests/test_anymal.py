@@ -47,9 +47,7 @@ def place(env: Env, origins: torch.Tensor) -> None:
     """Start every world's episode at ``origins`` (num_envs, 3), the curriculum frozen."""
     env.terrain_curriculum_active = False
     env.env_origins.copy_(origins)  # the curriculum's own tensor
-    env._reset(torch.ones(env.num_envs, dtype=torch.bool))
-    for sensor in env._sensors_before_observations:
-        sensor.update(env.step_dt)
+    env._start_every_episode()
 
 
 def test_layout_matches_isaac_lab_anymal_rough() -> None:

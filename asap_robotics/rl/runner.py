@@ -39,9 +39,10 @@ RECENT_EPISODES = 100
 """How many of the latest finished episodes the mean return and length are taken over (rsl-rl's number)."""
 
 FAULT_PREFIX = "Sim/"
-CURRICULUM_PREFIX = "Curriculum/"
 """The env's log entries that count faults since its previous log (worlds reset for a non-finite or
 exploding state, contact-buffer overflows, ...): summed per iteration, never averaged."""
+CURRICULUM_PREFIX = "Curriculum/"
+"""The env's log entries of curriculum state (the mean terrain level): the newest value per iteration."""
 
 CHECKPOINT_KEYS = ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "iter")
 """What every checkpoint of :meth:`Runner.save` holds (rsl-rl's PPO state plus the iteration)."""

@@ -48,7 +48,7 @@ class TerrainCurriculum:
         self.types = torch.div(
             torch.arange(num_envs, device=device), num_envs / self.num_cols, rounding_mode="floor"
         ).long()
-        """``(num_envs,)`` long: each env's column (fixed)."""
+        """``(num_envs,)`` long: each env's column (fixed by training; :meth:`assign` moves it)."""
         self.env_origins = origins[self.levels, self.types].clone()
         """``(num_envs, 3)``: ``origins[levels, types]``, kept up to date in place."""
 
@@ -63,7 +63,13 @@ class TerrainCurriculum:
         moved = self.levels + promote.long() - demote.long()
         wrapped = torch.randint(0, self.num_rows, moved.shape, device=moved.device, generator=self.generator)
         moved = torch.where(moved >= self.num_rows, wrapped, moved.clamp(min=0))
-        self.levels.copy_(torch.where(mask, moved, self.levels))
+        self.assign(torch.where(mask, moved, self.levels))
+
+    def assign(self, levels: torch.Tensor, types: torch.Tensor | None = None) -> None:
+        """Put every env on tile ``(levels, types)`` (no ``types``: each keeps its column), origins too."""
+        self.levels.copy_(levels)
+        if types is not None:
+            self.types.copy_(types)
         self.env_origins.copy_(self.origins[self.levels, self.types])
 
     def mean_level(self) -> torch.Tensor:
@@ -81,5 +87,4 @@ class TerrainCurriculum:
                 f"terrain levels of shape {tuple(levels.shape)} do not fit {self.levels.shape[0]} envs "
                 f"on {self.num_rows} rows"
             )
-        self.levels.copy_(levels)
-        self.env_origins.copy_(self.origins[self.levels, self.types])
+        self.assign(levels)

@@ -141,7 +141,8 @@ class Terrain:
     box_tiles: np.ndarray
     """``(num_boxes,)`` the flat tile index ``row * cols + col`` of each box (boxes never cross tiles)."""
     border_boxes: np.ndarray
-    """``(4, 6)`` the flat border around the grid as boxes, top at z = 0, same layout as ``boxes``."""
+    """``(4, 6)`` the flat border around the grid as boxes, top at z = 0, same layout as ``boxes``
+    (``(0, 6)`` without a border)."""
     geom_names: tuple[str, ...] = field(init=False)
     """The terrain's geom names in the spec: the tile heightfields in row-major order, the border boxes,
     then the stair boxes in ``boxes`` order."""
@@ -175,12 +176,7 @@ class Terrain:
 
     def tile_corner(self, row: int, col: int) -> tuple[float, float]:
         """World (x, y) of tile (row, col)'s corner with the smallest coordinates, m."""
-        cfg = self.config
-        xmin, _, ymin, _ = self.extent
-        return (
-            xmin + cfg.border_width + row * cfg.tile_size[0],
-            ymin + cfg.border_width + col * cfg.tile_size[1],
-        )
+        return _tile_corner(self.config, row, col)
 
     def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The terrain's surface height at world (x, y), m; NaN outside the terrain.
@@ -249,6 +245,14 @@ def _half_extent(cfg: TerrainConfig) -> tuple[float, float]:
     )
 
 
+def _tile_corner(cfg: TerrainConfig, row: int, col: int) -> tuple[float, float]:
+    half_x, half_y = _half_extent(cfg)
+    return (
+        -half_x + cfg.border_width + row * cfg.tile_size[0],
+        -half_y + cfg.border_width + col * cfg.tile_size[1],
+    )
+
+
 def _cells(length: float, scale: float, what: str) -> int:
     cells = length / scale
     if abs(cells - round(cells)) > 1e-6 or round(cells) < 0:
@@ -308,8 +312,7 @@ def generate_terrain(cfg: TerrainConfig) -> Terrain:
     boxes, box_tiles = [], []
     for (row, col), tile in tiles.items():
         heights[row, col] = tile.heights
-        x0 = -half_x + cfg.border_width + row * cfg.tile_size[0]
-        y0 = -half_y + cfg.border_width + col * cfg.tile_size[1]
+        x0, y0 = _tile_corner(cfg, row, col)
         origins[row, col] = (x0 + cfg.tile_size[0] / 2, y0 + cfg.tile_size[1] / 2, tile.origin_z)
         if len(tile.boxes):
             boxes.append(tile.boxes + np.array([x0, x0, y0, y0, 0.0, 0.0]))

@@ -157,12 +157,10 @@ class PyramidStairs(SubTerrain):
         depth = (steps + 1) * step
         heights[:] = -depth
         # The border frame first (hole: the stairs' square), then ring k's slab from the floor to its tread.
-        holes = [(half_x, half_y, center_x, center_y, 0.0)]
+        holes = [(half_x, half_y, center_x, center_y, 0.0)] if self.border_width > 0 else []
         for k in range(steps):
             inset = (k + 1) * self.step_width
             holes.append((half_x - inset, half_y - inset, half_x, half_y, -(k + 1) * step))
-        if self.border_width == 0:
-            holes.pop(0)
         for hole_x, hole_y, outer_x, outer_y, top in holes:
             for x0, x1, y0, y1 in (  # a pinwheel of four strips covers the square ring exactly once
                 (hole_x, outer_x, -outer_y, hole_y),
