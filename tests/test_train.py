@@ -85,6 +85,19 @@ def test_a_save_that_fails_midway_keeps_the_previous_checkpoint(tmp_path, monkey
         assert f.read() == saved
 
 
+def test_learn_closes_its_tensorboard_writer_so_the_run_folder_can_be_removed(tmp_path) -> None:
+    # An open writer's flush thread goes on writing into the folder, racing a removal or a copy of it.
+    env = tasks.make_env("reach", num_envs=4, device="cpu")
+    agent = train_cfg(tasks.get("reach").agent_config(), "ppo")
+    agent["task"] = "reach"
+    runner = Runner(env, agent, log_dir=str(tmp_path / "run"), device="cpu")
+    runner.learn_until(1)
+    writer = runner.logger.writer
+    assert writer is not None and writer.all_writers is None  # what SummaryWriter.close leaves
+    events = [f for f in os.listdir(tmp_path / "run") if f.startswith("events.out.tfevents")]
+    assert len(events) == 1 and os.path.getsize(tmp_path / "run" / events[0]) > 0
+
+
 def test_nan_from_the_env_stops_training_after_the_iteration(tmp_path) -> None:
     # rsl-rl's per-step NaN check is off (it synchronizes every step); the env's counts replace it.
     cfg = reach_config_with_nan("policy", lambda env: env.common_step_counter >= 30)

@@ -103,6 +103,14 @@ class ProgressLogger(Logger):
         self.cur_reward_sum.masked_fill_(done, 0.0)
         self.cur_episode_length.masked_fill_(done, 0.0)
 
+    def stop_logging_writer(self) -> None:
+        """rsl-rl's stop, and a tensorboard writer closed too: its flush thread would otherwise go on writing
+        into the run folder after ``learn`` returns (and race whoever removes or copies the folder)."""
+        super().stop_logging_writer()
+        close = getattr(self.writer, "close", None)
+        if callable(close):
+            close()
+
     def _gather_recent_episodes(self) -> None:
         """Fill rsl-rl's host-side deques from the device ring buffer (one transfer per iteration)."""
         if self.cfg["algorithm"].get("rnd_cfg"):
@@ -312,6 +320,7 @@ class Runner(OnPolicyRunner):
             self.interrupted = True
             if self.logger.log_dir is not None:
                 self.save(os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt"))
+                self.logger.stop_logging_writer()
         finally:
             self.current_learning_iteration += 1
             self._learning = False
