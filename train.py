@@ -29,6 +29,7 @@ from asap_robotics import cli
 from asap_robotics.config import EnvConfig, to_jsonable
 from asap_robotics.files import read_json, write_json
 from asap_robotics.rl.config import ALGORITHMS, train_cfg
+from asap_robotics.rl.mini_batches import LAYOUTS
 from asap_robotics.rl.runner import Runner, checkpoints_newest_first, resume_checkpoint
 from asap_robotics.sim import resolve_device
 
@@ -97,6 +98,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             p.add_argument(
                 flag(name), type=float, help=f"{what}; for {takers} (default: the task's, else the algo's)"
             )
+    p.add_argument(
+        "--mini-batch-layout",
+        choices=LAYOUTS,
+        help="what a PPO mini-batch holds: shuffled transitions (rsl-rl's; default) or whole env "
+        "trajectories, whose earlier rows give ASAP and the baselines s_{t-1}, s_{t-2} without a forward "
+        "of their own",
+    )
     p.add_argument(
         "--step-graph",
         action=argparse.BooleanOptionalAction,
@@ -168,6 +176,8 @@ def new_run(args: argparse.Namespace, device: str, world_size: int) -> tuple[dic
     agent = task.agent_config()
     if args.save_interval:
         agent.save_interval = args.save_interval
+    if args.mini_batch_layout:
+        agent.mini_batch_layout = args.mini_batch_layout
     cfg = train_cfg(agent, algo, overrides)
     seed = agent.seed if args.seed is None else args.seed
     cfg["task"] = name
@@ -233,6 +243,10 @@ def resumed_run(
     defaults = algorithm_defaults(algo)
     for name, given in smoothness_overrides(args, algo).items():  # after --algo: it decides which apply
         fixed[name] = (given, config["train_cfg"]["algorithm"].get(name, defaults[name]))
+    saved_layout = config["train_cfg"]["algorithm"].get(
+        "mini_batch_layout", defaults.get("mini_batch_layout")
+    )
+    fixed["mini_batch_layout"] = (args.mini_batch_layout, saved_layout)
     for name, (given, saved) in fixed.items():
         if given is not None and given != saved:
             raise ValueError(

@@ -363,6 +363,10 @@ UPDATE_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     # ... and captured, the default on CUDA (on the CPU the same step, eagerly)
     "ppo_captured": ("ppo", {"capture_update": True}),
     "asap_captured": ("asap", {"capture_update": True}),
+    # ... and with whole-trajectory mini-batches, where s_{t-1} and s_{t-2} are rows of the s_t pass
+    "asap_eager_trajectories": ("asap", {"capture_update": False, "mini_batch_layout": "trajectories"}),
+    "ppo_captured_trajectories": ("ppo", {"capture_update": True, "mini_batch_layout": "trajectories"}),
+    "asap_captured_trajectories": ("asap", {"capture_update": True, "mini_batch_layout": "trajectories"}),
 }
 
 COMPILED_TERMS_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -379,6 +383,8 @@ TRAIN_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "asap": ("asap", {}),
     "ppo_eager": ("ppo", {"capture_update": False}),
     "asap_eager": ("asap", {"capture_update": False}),
+    "ppo_trajectories": ("ppo", {"mini_batch_layout": "trajectories"}),
+    "asap_trajectories": ("asap", {"mini_batch_layout": "trajectories"}),
 }
 
 
@@ -436,7 +442,9 @@ def asap_terms_difference(reference: Any, other: Any, device: str, calls: int = 
         for alg, predictor in zip((reference, other), heads, strict=True):
             leaves = [stacked.clone().requires_grad_(), hidden.clone().requires_grad_()]
             predictor.zero_grad(set_to_none=True)
-            terms = alg._asap_losses(*leaves, predictor, valid_t1, valid_t2, "reference", 1e-4)
+            terms = alg._asap_losses(
+                *leaves, predictor, (0, batch, 2 * batch), valid_t1, valid_t2, "reference", 1e-4
+            )
             terms["smoothness"].backward()
             grads = [leaves[0].grad, leaves[1].grad, predictor.weight.grad, predictor.bias.grad]
             results.append(
@@ -546,6 +554,9 @@ def update_measurements(env: Env, task: str, repeats: int, compiled_terms: bool)
         algo: update_difference(runners[f"{algo}_eager"], runners[f"{algo}_captured"])
         for algo in ("ppo", "asap")
     }
+    row["captured_vs_eager"]["asap_trajectories"] = update_difference(
+        runners["asap_eager_trajectories"], runners["asap_captured_trajectories"]
+    )
     row["update_paths"] = {
         name: captured.runs_as
         for name, runner in runners.items()
@@ -579,6 +590,12 @@ def update_measurements(env: Env, task: str, repeats: int, compiled_terms: bool)
     for path in ("eager", "captured"):
         row[f"asap_over_ppo_{path}_update"] = row[f"asap_{path}_update_ms"] / row[f"ppo_{path}_update_ms"]
     row["asap_captured_over_rsl_rl_ppo_update"] = row["asap_captured_update_ms"] / row["ppo_update_ms"]
+    trajectories = row["asap_captured_trajectories_update_ms"]
+    row["asap_over_ppo_captured_trajectories_update"] = (
+        trajectories / row["ppo_captured_trajectories_update_ms"]
+    )
+    # Against PPO as users train it by default (shuffled transitions): what ASAP's switch costs
+    row["asap_trajectories_over_ppo_captured_update"] = trajectories / row["ppo_captured_update_ms"]
     if "asap_captured_compiled_terms_update_ms" in row:
         compiled = row["asap_captured_compiled_terms_update_ms"]
         row["asap_compiled_terms_over_ppo_captured_update"] = compiled / row["ppo_captured_update_ms"]
@@ -633,9 +650,10 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     head = (
         "| task | envs | raw physics | env step | env/raw | act (ms) | collect | train PPO | train ASAP "
         "| train/collect PPO, ASAP | train PPO, ASAP eager | PPO update eager / captured "
-        "| ASAP update eager / captured | ASAP/PPO captured | rsl-rl PPO update |"
+        "| ASAP update eager / captured | ASAP/PPO captured | ASAP/PPO captured, trajectories "
+        "| train PPO, ASAP trajectories | rsl-rl PPO update |"
     )
-    lines = [head, "|" + "---|" * 15]
+    lines = [head, "|" + "---|" * 17]
     for r in rows:
         train = r.get("train", {})
 
@@ -650,7 +668,9 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             f"| {rate('ppo')} | {rate('asap')} | {ratios} | {rate('ppo_eager')}, {rate('asap_eager')} "
             f"| {r['ppo_eager_update_ms']:.1f} / {r['ppo_captured_update_ms']:.1f} "
             f"| {r['asap_eager_update_ms']:.1f} / {r['asap_captured_update_ms']:.1f} "
-            f"| {r['asap_over_ppo_captured_update']:.2f} | {r['ppo_update_ms']:.1f} |"
+            f"| {r['asap_over_ppo_captured_update']:.2f} "
+            f"| {r['asap_over_ppo_captured_trajectories_update']:.2f} "
+            f"| {rate('ppo_trajectories')}, {rate('asap_trajectories')} | {r['ppo_update_ms']:.1f} |"
         )
     return "\n".join(lines)
 

@@ -728,7 +728,9 @@ def test_compiled_terms_and_their_sum_match_the_eager_ones(compile_mode: str | N
     for alg in (eager, compiled):
         leaves = {name: value.clone().requires_grad_() for name, value in inputs.items()}
         head = copy.deepcopy(predictor)
-        terms = alg._asap_losses(leaves["stacked_means"], leaves["hidden"], head, valid_t1, valid_t2)
+        terms = alg._asap_losses(
+            leaves["stacked_means"], leaves["hidden"], head, (0, batch, 2 * batch), valid_t1, valid_t2
+        )
         terms["smoothness"].backward()
         grads = [leaves["stacked_means"].grad, leaves["hidden"].grad, head.weight.grad, head.bias.grad]
         results.append((terms, grads))
@@ -800,7 +802,7 @@ def test_graphed_region_detaches_the_logged_terms_and_trains_through_their_sum()
     for region in (make_runner("asap").alg._asap_losses, replayed):
         leaves = [value.clone().requires_grad_() for value in inputs]
         predictor = copy.deepcopy(head)
-        terms = region(*leaves, predictor, valid, valid, "reference", 1e-4)
+        terms = region(*leaves, predictor, (0, 16, 32), valid, valid, "reference", 1e-4)
         terms["smoothness"].backward()
         results.append((terms, [leaves[0].grad, leaves[1].grad, predictor.weight.grad]))
     (eager_terms, eager_grads), (graph_terms, graph_grads) = results
@@ -811,10 +813,10 @@ def test_graphed_region_detaches_the_logged_terms_and_trains_through_their_sum()
     for graph_grad, eager_grad in zip(graph_grads, eager_grads, strict=True):
         assert torch.equal(graph_grad, eager_grad)
     leaves = [value.clone().requires_grad_() for value in inputs]
-    replayed(*leaves, head, valid, valid, "reference", 1e-4)
+    replayed(*leaves, head, (0, 16, 32), valid, valid, "reference", 1e-4)
     assert len(recordings) == 2  # the second head is another signature
     alg.smoothness_weights["asap_L_S"] = 0.5
-    replayed(*leaves, head, valid, valid, "reference", 1e-4)
+    replayed(*leaves, head, (0, 16, 32), valid, valid, "reference", 1e-4)
     assert len(recordings) == 3
     with pytest.raises(TypeError, match="pass arguments positionally"):
-        replayed(*leaves, head, valid, valid, temporal_form="reference")
+        replayed(*leaves, head, (0, 16, 32), valid, valid, temporal_form="reference")

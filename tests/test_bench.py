@@ -29,12 +29,25 @@ def test_bench_writes_its_tables(tmp_path) -> None:
     for path in ("eager", "captured"):
         assert row[f"ppo_{path}_update_ms"] > 0 and row[f"asap_over_ppo_{path}_update"] > 0
     assert 0 < row["env_over_raw"] < 1.5  # the env step runs the raw physics and more
-    assert row["update_paths"] == {"ppo_captured": "eager", "asap_captured": "eager"}  # no graphs on the CPU
-    for algo in ("ppo", "asap"):
+    assert row["update_paths"] == {  # no graphs on the CPU
+        "ppo_captured": "eager",
+        "asap_captured": "eager",
+        "ppo_captured_trajectories": "eager",
+        "asap_captured_trajectories": "eager",
+    }
+    assert row["asap_over_ppo_captured_trajectories_update"] > 0
+    for algo in ("ppo", "asap", "asap_trajectories"):
         difference = row["captured_vs_eager"][algo]
         assert difference["losses"] <= 1e-5 and difference["parameters"] <= 1e-6, difference
         assert difference["learning_rate"] == 0.0
-    assert set(row["train"]) == {"ppo", "asap", "ppo_eager", "asap_eager"}
+    assert set(row["train"]) == {
+        "ppo",
+        "asap",
+        "ppo_eager",
+        "asap_eager",
+        "ppo_trajectories",
+        "asap_trajectories",
+    }
     for figures in row["train"].values():
         assert figures["env_steps_per_s"] > 0 and 0 < figures["over_collect"] < 1.5
     assert "| reach | 16 |" in report["table"]

@@ -151,6 +151,9 @@ def captured_and_eager(algo: str, **overrides: Any) -> tuple[OnPolicyRunner, OnP
         ("asap", {"normalize_advantage_per_mini_batch": True}),
         ("ppo", {"schedule": "fixed"}),
         ("asap", {"compile_smoothness": True}),  # the terms compiled, inside the step
+        ("ppo", {"mini_batch_layout": "trajectories"}),
+        ("asap", {"mini_batch_layout": "trajectories"}),
+        ("caps", {"mini_batch_layout": "trajectories"}),
     ],
 )
 def test_captured_update_is_the_eager_update(algo: str, overrides: dict[str, Any]) -> None:
@@ -176,11 +179,14 @@ def test_the_update_check_finds_a_different_update_different() -> None:
     assert difference["losses"] > 1e-3 and difference["parameters"] > 1e-6
 
 
-@pytest.mark.parametrize("algo", ["asap", "l2c2", "caps"])
-def test_mini_batch_steps_read_nothing_on_the_host(algo: str) -> None:
+@pytest.mark.parametrize(
+    ("algo", "layout"),
+    [("asap", "transitions"), ("l2c2", "transitions"), ("caps", "transitions"), ("asap", "trajectories")],
+)
+def test_mini_batch_steps_read_nothing_on_the_host(algo: str, layout: str) -> None:
     """The captured path's steps read no tensor value on the host; its whole update reads once (the losses
     and the learning rate, together). The eager loop reads at least once per mini-batch (its KL rule)."""
-    runner = make_runner(algo, capture_update=True)
+    runner = make_runner(algo, capture_update=True, mini_batch_layout=layout)
     collect(runner, runner.cfg["num_steps_per_env"])
     captured = runner.alg._captured_update
     step = captured.step
@@ -200,7 +206,7 @@ def test_mini_batch_steps_read_nothing_on_the_host(algo: str) -> None:
     assert detector.reads == [("update", "tolist")], detector.reads
     assert "smoothness" in losses
 
-    eager = make_runner(algo)
+    eager = make_runner(algo, mini_batch_layout=layout)
     collect(eager, eager.cfg["num_steps_per_env"])
     with HostReads() as detector:
         eager.alg.update()

@@ -39,9 +39,14 @@ def asap_inputs(batch: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, 
     return stacked, hidden, valid_t1, valid_t1 & (torch.rand(batch, generator=generator) > 0.3)
 
 
+def starts(batch: int) -> tuple[int, int, int]:
+    """The first rows of s_t, s_{t-1}, s_{t-2} in a pass of three blocks."""
+    return (0, batch, 2 * batch)
+
+
 def terms_and_gradients(loss, head: nn.Linear, batch: int = 8) -> tuple[dict, list[torch.Tensor]]:
     stacked, hidden, valid_t1, valid_t2 = asap_inputs(batch)
-    terms = loss(stacked, hidden, head, valid_t1, valid_t2, "reference", 1e-4)
+    terms = loss(stacked, hidden, head, starts(batch), valid_t1, valid_t2, "reference", 1e-4)
     sum(terms.values()).backward()
     return terms, [stacked.grad, hidden.grad, head.weight.grad, head.bias.grad]
 
@@ -69,7 +74,7 @@ def test_recording_is_from_copies_with_the_callers_requires_grad() -> None:
     capture = RecordingCapture()
     graphed = GraphedLoss(asap_pass_losses, capture=capture)
     stacked, hidden, valid_t1, valid_t2 = asap_inputs(4)
-    graphed(stacked, hidden, nn.Linear(HIDDEN, ACTIONS), valid_t1, valid_t2, "reference", 1e-4)
+    graphed(stacked, hidden, nn.Linear(HIDDEN, ACTIONS), starts(4), valid_t1, valid_t2, "reference", 1e-4)
     ((_, samples),) = capture.calls
     for sample, real in zip(samples, (stacked, hidden, valid_t1, valid_t2), strict=True):
         assert sample is not real and sample.data_ptr() != real.data_ptr()
@@ -85,7 +90,7 @@ def test_one_recording_per_signature_and_constants() -> None:
 
     def call(batch: int, form: str = "reference", module: nn.Module = head) -> None:
         stacked, hidden, valid_t1, valid_t2 = asap_inputs(batch, seed=batch)
-        graphed(stacked, hidden, module, valid_t1, valid_t2, form, 1e-4)
+        graphed(stacked, hidden, module, starts(batch), valid_t1, valid_t2, form, 1e-4)
 
     call(8)
     call(8)  # same signature, new values: a replay

@@ -312,6 +312,7 @@ def test_flags_that_contradict_the_run_are_refused_and_change_nothing(tmp_path) 
         (["--lambda-s", "0.5"], f"--lambda-s 0.5 contradicts the run in {run}, which has 0.7;"),
         (["--lambda-t", "0.2"], f"--lambda-t 0.2 contradicts the run in {run}, which has 0.1;"),  # the task's
         (["--temporal-form", "paper"], "--temporal-form paper contradicts the run"),  # the class default
+        (["--mini-batch-layout", "trajectories"], "--mini-batch-layout trajectories contradicts the run"),
         (["--run-dir", str(tmp_path / "other")], f"--run-dir {tmp_path / 'other'} contradicts --resume"),
     ]
     for args, message in cases:
@@ -470,6 +471,21 @@ def test_a_terrain_task_records_its_mean_terrain_level_per_iteration(tmp_path) -
     saved = load_checkpoint(str(run / "model_1.pt"))["infos"]["env"]["terrain_levels"].float().mean()
     assert levels[-1] == pytest.approx(float(saved))
     assert all(0.0 <= level <= 6.0 for level in levels)
+
+
+def test_a_trajectory_mini_batch_run_trains_and_resumes_as_itself(tmp_path) -> None:
+    run = str(tmp_path / "run")
+    common = ["--algo", "asap", "--num-envs", "8", "--device", "cpu"]
+    args = [*common, "--mini-batch-layout", "trajectories", "--max-iterations", "1", "--run-dir", run]
+    runner = train.train(train.parse_args(args))
+    assert runner.alg.mini_batch_layout == "trajectories"
+    assert read_json(os.path.join(run, "config.json"))["algorithm"]["mini_batch_layout"] == "trajectories"
+    last = runner.logger.history[-1]
+    assert last["loss/asap_L_T"] > 0 and all(
+        math.isfinite(v) for k, v in last.items() if k.startswith("loss/")
+    )
+    resumed = train.train(train.parse_args(["--resume", run, "--device", "cpu", "--max-iterations", "2"]))
+    assert resumed.alg.mini_batch_layout == "trajectories" and resumed.iterations_done == 2
 
 
 def test_capture_update_flag_reaches_the_algorithm_and_a_resume_may_switch_it(tmp_path, monkeypatch) -> None:

@@ -43,14 +43,14 @@ Loss-dict keys (tensorboard ``Loss/<key>``): ``asap_L_S``, ``asap_L_P``, ``asap_
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import ClassVar, Literal
 
 import torch
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
 
 from asap_robotics.rl.models import PredictorMLPModel
-from asap_robotics.rl.smooth_ppo import ActorPass, ActorState, SmoothPPO, masked_mean, row_weights
+from asap_robotics.rl.smooth_ppo import ActorPass, SmoothPPO, masked_mean, row_weights
 
 TemporalForm = Literal["reference", "paper"]
 
@@ -147,24 +147,28 @@ def asap_pass_losses(
     stacked_means: torch.Tensor,
     hidden: torch.Tensor,
     predictor: torch.nn.Linear,
+    starts: tuple[int, int, int],
     valid_t1: torch.Tensor,
     valid_t2: torch.Tensor,
     temporal_form: TemporalForm = "reference",
     temporal_eps: float = TEMPORAL_EPS,
 ) -> dict[str, torch.Tensor]:
-    """:func:`asap_losses` of one actor pass over the rows [s_t; s_{t-1}; s_{t-2}], π_P applied here.
+    """:func:`asap_losses` of one actor pass holding s_t, s_{t-1} and s_{t-2}, π_P applied here.
 
-    Taking the pass whole lets one region (graphed or compiled) hold the head, the split into the three
+    Taking the pass whole lets one region (graphed or compiled) hold the head, the slicing into the three
     states and the terms, forward and backward.
 
     Args:
-        stacked_means: (3·batch, action_dim) μ(s_t), μ(s_{t-1}), μ(s_{t-2}), one block each.
-        hidden: (3·batch, hidden) the actor's last hidden layer on the same rows.
+        stacked_means: (rows of the pass, action_dim) μ on every row of the pass.
+        hidden: (rows of the pass, hidden) the actor's last hidden layer on the same rows.
         predictor: π_P, the actor's predictor head.
+        starts: the first row of s_t, s_{t-1} and s_{t-2} in the pass (``ActorPass.starts``); each spans
+            ``len(valid_t1)`` rows.
         valid_t1, valid_t2, temporal_form, temporal_eps: see :func:`asap_losses`.
     """
-    mean, mean_t1, mean_t2 = stacked_means.chunk(3)
-    prediction_from_t1 = predictor(hidden.chunk(3)[1]).float()
+    rows = valid_t1.shape[0]
+    mean, mean_t1, mean_t2 = (stacked_means[start : start + rows] for start in starts)
+    prediction_from_t1 = predictor(hidden[starts[1] : starts[1] + rows]).float()
     return asap_losses(
         mean, mean_t1, mean_t2, prediction_from_t1, valid_t1, valid_t2, temporal_form, temporal_eps
     )
@@ -180,11 +184,14 @@ class ASAP(SmoothPPO):
         lambda_t: λT, weight of L_T (Grad-CAPS temporal term).
         temporal_form: ``"reference"`` (default) or ``"paper"`` form of L_T.
         temporal_eps: ε of L_T.
-        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``graph_smoothness``,
-            ``compile_smoothness`` and ``compile_mode``.
+        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's options (``capture_update``,
+            ``mini_batch_layout``, ``graph_smoothness``, ``compile_smoothness``, ``compile_mode``).
 
     The λ defaults are the paper's Reach-Franka values; tasks pass theirs through ``cfg["algorithm"]``.
     """
+
+    history_neighbours: ClassVar[dict[str, int]] = {"t-1": 1, "t-2": 2}
+    """s_{t-1} (for π_P and L_T) and s_{t-2} (for L_T)."""
 
     def __init__(
         self,
@@ -211,18 +218,15 @@ class ASAP(SmoothPPO):
         self.smoothness_weights = {"asap_L_S": lambda_s, "asap_L_P": lambda_p, "asap_L_T": lambda_t}
         self._asap_losses = self.fused_terms(asap_pass_losses)
 
-    def neighbour_states(self, batch: RolloutStorage.Batch) -> dict[str, ActorState]:
-        """s_{t-1} (for π_P and L_T) and s_{t-2} (for L_T), straight from the stored transition."""
-        return {"t-1": self.previous_state(batch, 1), "t-2": self.previous_state(batch, 2)}
-
     def smoothness_losses(self, batch: RolloutStorage.Batch, actor: ActorPass) -> dict[str, torch.Tensor]:
         """L_S, L_P and L_T of the mini-batch, each over the rows whose neighbours share s_t's episode."""
-        if actor.stacked_means is None or actor.hidden is None:
-            raise ValueError("ASAP needs the whole actor pass: stacked_means and the last hidden layer")
+        if actor.stacked_means is None or actor.hidden is None or actor.starts is None:
+            raise ValueError("ASAP needs the whole actor pass: stacked_means, starts, the last hidden layer")
         return self._asap_losses(
             actor.stacked_means,
             actor.hidden,
             self._raw_actor.predictor,  # type: ignore[arg-type]
+            (actor.starts["t"], actor.starts["t-1"], actor.starts["t-2"]),
             self.previous_valid(batch, 1),
             self.previous_valid(batch, 2),
             self.temporal_form,

@@ -19,6 +19,8 @@ also ``smoothness`` (its λ-weighted sum), beside PPO's ``surrogate``, ``value``
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import torch
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import GaussianDistribution, HeteroscedasticGaussianDistribution
@@ -108,9 +110,12 @@ class CAPS(SmoothPPO):
         lambda_s: weight of the spatial term ``0.5·mse(μ(s_t), μ(s_t + N(0, σ²)))``.
         sigma: std of the spatial perturbation, added to the raw observation (before the actor's
             normalizer, like any state fed to the actor).
-        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``graph_smoothness``,
-            ``compile_smoothness`` and ``compile_mode``.
+        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's options (``capture_update``,
+            ``mini_batch_layout``, ``graph_smoothness``, ``compile_smoothness``, ``compile_mode``).
     """
+
+    history_neighbours: ClassVar[dict[str, int]] = {"t-1": 1}
+    """s_{t-1}, for the temporal term."""
 
     def __init__(
         self,
@@ -128,10 +133,10 @@ class CAPS(SmoothPPO):
         self._caps_losses = self.fused_terms(caps_losses)
 
     def neighbour_states(self, batch: RolloutStorage.Batch) -> dict[str, ActorState]:
-        """s_{t-1} for the temporal term and a Gaussian perturbation of s_t for the spatial one."""
+        """A Gaussian perturbation of s_t, for the spatial term."""
         current = self.current_state(batch)
         perturbed = {group: value + self.sigma * torch.randn_like(value) for group, value in current.items()}
-        return {"t-1": self.previous_state(batch, 1), "perturbed": perturbed}
+        return {"perturbed": perturbed}
 
     def smoothness_losses(self, batch: RolloutStorage.Batch, actor: ActorPass) -> dict[str, torch.Tensor]:
         """CAPS's temporal (masked at episode boundaries) and spatial terms."""
@@ -188,8 +193,8 @@ class L2C2(SmoothPPO):
         lambda_lower: λ_lower, λ_π at the edge of the box.
         lambda_upper: λ_upper, λ_π as s̄ approaches s.
         beta: β, scale of the value term's weight λ_V relative to λ_π.
-        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``graph_smoothness``,
-            ``compile_smoothness`` and ``compile_mode``.
+        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's options (``capture_update``,
+            ``mini_batch_layout``, ``graph_smoothness``, ``compile_smoothness``, ``compile_mode``).
     """
 
     stores_critic_neighbours = True
@@ -293,9 +298,12 @@ class GradCAPS(SmoothPPO):
         lambda_t: weight of L_T on μ(s_t), μ(s_{t-1}), μ(s_{t-2}) (in-episode triples only).
         temporal_form: ``"reference"`` (default) or ``"paper"`` (Eq. 16) form.
         temporal_eps: ε of L_T.
-        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's ``graph_smoothness``,
-            ``compile_smoothness`` and ``compile_mode``.
+        **ppo_kwargs: rsl-rl PPO's hyperparameters, and SmoothPPO's options (``capture_update``,
+            ``mini_batch_layout``, ``graph_smoothness``, ``compile_smoothness``, ``compile_mode``).
     """
+
+    history_neighbours: ClassVar[dict[str, int]] = {"t-1": 1, "t-2": 2}
+    """s_{t-1} and s_{t-2}."""
 
     def __init__(
         self,
@@ -314,10 +322,6 @@ class GradCAPS(SmoothPPO):
         self.temporal_eps = temporal_eps
         self.smoothness_weights = {"gradcaps_L_T": lambda_t}
         self._gradcaps_losses = self.fused_terms(gradcaps_losses)
-
-    def neighbour_states(self, batch: RolloutStorage.Batch) -> dict[str, ActorState]:
-        """s_{t-1} and s_{t-2}."""
-        return {"t-1": self.previous_state(batch, 1), "t-2": self.previous_state(batch, 2)}
 
     def smoothness_losses(self, batch: RolloutStorage.Batch, actor: ActorPass) -> dict[str, torch.Tensor]:
         """L_T over rows whose s_{t-1}, s_{t-2} share s_t's episode."""

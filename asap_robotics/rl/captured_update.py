@@ -9,8 +9,9 @@ predictor-head forward, every loss, backward, the two gradient clippings, the op
 adaptive learning rate.
 
 - The mini-batch is gathered inside the step from the rollout storage through a static index buffer,
-  into which each mini-batch's slice of the permutation is copied: rsl-rl's ``randperm``, drawn on the
-  device once per update and shared by the epochs, so the order is rsl-rl's. The advantages are copied
+  into which each mini-batch's rows are copied: drawn on the device once per update and shared by the
+  epochs (:func:`~asap_robotics.rl.mini_batches.mini_batch_rows`; in the ``"transitions"`` layout
+  rsl-rl's own ``randperm``, so the order is rsl-rl's). The advantages are copied
   once per update into a static buffer (rsl-rl's ``compute_returns`` rebinds them); every other field is
   read where the storage keeps it.
 - The learning rate is a device tensor. rsl-rl's rule (÷1.5 when the KL is above 2·kl*, ×1.5 when it is
@@ -47,6 +48,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import torch
 from rsl_rl.storage import RolloutStorage
+
+from asap_robotics.rl.mini_batches import flat_sources, gather, mini_batch_rows
 
 if TYPE_CHECKING:
     from asap_robotics.rl.smooth_ppo import SmoothPPO
@@ -301,16 +304,20 @@ class CapturedUpdate:
         if alg.learning_rate != self._published_learning_rate:  # set from outside since the last update
             self.set_learning_rate(alg.learning_rate)
         storage = alg.storage
-        mini_batch_size = storage.num_envs * storage.num_transitions_per_env // alg.num_mini_batches
-        self._bind(storage, mini_batch_size)
-        # rsl-rl's mini_batch_generator: one permutation per update, walked once per epoch
-        num_samples = alg.num_mini_batches * mini_batch_size
-        permutation = torch.randperm(num_samples, requires_grad=False, device=alg.device)
+        # One draw per update, walked once per epoch (rsl-rl's generator in the "transitions" layout)
+        rows = mini_batch_rows(
+            alg.mini_batch_layout,
+            storage.num_transitions_per_env,
+            storage.num_envs,
+            alg.num_mini_batches,
+            alg.device,
+        )
+        self._bind(storage, rows.shape[1])
         if self._sums is not None:
             self._sums.zero_()
         for _ in range(alg.num_learning_epochs):
-            for start in range(0, num_samples, mini_batch_size):
-                self._index.copy_(permutation[start : start + mini_batch_size])
+            for mini_batch in rows:
+                self._index.copy_(mini_batch)
                 self._run_step()
         assert self._sums is not None
         return self._sums
@@ -362,18 +369,10 @@ class CapturedUpdate:
 
     def _bind(self, storage: RolloutStorage, mini_batch_size: int) -> None:
         """Point the step at this update's rollout; drop the graph when anything it holds has changed."""
-        observations = storage.observations.flatten(0, 1)
-        sources = {
-            "observations": observations,
-            "actions": storage.actions.flatten(0, 1),
-            "values": storage.values.flatten(0, 1),
-            "returns": storage.returns.flatten(0, 1),
-            "old_actions_log_prob": storage.actions_log_prob.flatten(0, 1),
-            "old_distribution_params": tuple(p.flatten(0, 1) for p in storage.distribution_params),  # type: ignore[union-attr]
-        }
+        sources = flat_sources(storage)
         advantages = storage.advantages.flatten(0, 1)
         read_in_place = [
-            *observations.values(),
+            *sources["observations"].values(),
             sources["actions"],
             sources["values"],
             sources["returns"],
@@ -392,13 +391,4 @@ class CapturedUpdate:
 
     def _gather(self) -> RolloutStorage.Batch:
         """The mini-batch at the index buffer, the fields of rsl-rl's ``mini_batch_generator``."""
-        index, sources = self._index, self._sources
-        return RolloutStorage.Batch(
-            observations=sources["observations"][index],
-            actions=sources["actions"][index],
-            values=sources["values"][index],
-            advantages=self._advantages[index],
-            returns=sources["returns"][index],
-            old_actions_log_prob=sources["old_actions_log_prob"][index],
-            old_distribution_params=tuple(p[index] for p in sources["old_distribution_params"]),
-        )
+        return gather(self._sources, self._advantages, self._index)

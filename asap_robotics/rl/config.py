@@ -89,6 +89,10 @@ class AgentConfig:
     rate) as one CUDA-graph replay with no host synchronization (:mod:`asap_robotics.rl.captured_update`).
     ``None``: on CUDA, unless multi-GPU training, mixed precision or an optimizer other than Adam/AdamW
     rules it out (then rsl-rl's eager loop); on the CPU ``True`` runs the same step eagerly."""
+    mini_batch_layout: str | None = None
+    """``"transitions"`` (rsl-rl's shuffled transitions) or ``"trajectories"`` (whole env rollouts, whose
+    earlier rows serve as the history neighbours: ASAP's update costs little more than PPO's), see
+    :mod:`asap_robotics.rl.mini_batches`; ``None``: the algorithm's default, ``"transitions"``."""
 
 
 def train_cfg(agent: AgentConfig, algo: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -103,6 +107,8 @@ def train_cfg(agent: AgentConfig, algo: str, overrides: dict[str, Any] | None = 
     algorithm: dict[str, Any] = {"class_name": classes["algorithm"], **asdict(agent.ppo)}
     if agent.capture_update is not None:  # left out, SmoothPPO decides by the device
         algorithm["capture_update"] = agent.capture_update
+    if agent.mini_batch_layout is not None:
+        algorithm["mini_batch_layout"] = agent.mini_batch_layout
     algorithm.update(copy.deepcopy(agent.smoothness.get(algo, {})))
     algorithm.update(overrides or {})
     p = agent.policy

@@ -50,6 +50,14 @@ from torch import nn
 
 from asap_robotics.rl.captured_update import CapturedUpdate, CudaGraphRecorder, portable_optimizer_state
 from asap_robotics.rl.graphed import Capture, GraphedLoss
+from asap_robotics.rl.mini_batches import (
+    MiniBatchLayout,
+    check_layout,
+    envs_per_trajectory_mini_batch,
+    flat_sources,
+    gather,
+    mini_batch_rows,
+)
 from asap_robotics.rl.models import PredictorMLPModel
 
 P = ParamSpec("P")
@@ -117,19 +125,23 @@ def weighted_sum(terms: Mapping[str, torch.Tensor], weights: Mapping[str, float]
 class ActorPass:
     """The actor on one mini-batch: μ per evaluated state, and what a predictor head reads.
 
-    Keys of ``means`` are ``"t"`` for s_t plus the names returned by :meth:`SmoothPPO.neighbour_states`,
-    in the order of the rows of the one forward pass. Means are the distribution's deterministic output
+    Keys of ``means`` are ``"t"`` for s_t, the names of :attr:`SmoothPPO.history_neighbours` and those
+    returned by :meth:`SmoothPPO.neighbour_states`. Means are the distribution's deterministic output
     (pre-clip), in float32.
     """
 
     means: dict[str, torch.Tensor]
     """(batch, action_dim) μ per state name: views into ``stacked_means``."""
     stacked_means: torch.Tensor | None = None
-    """(len(means)·batch, action_dim) all of them, blocks in the order of ``means``: a loss that takes them
-    whole keeps their split (and its backward) inside its own region (see :meth:`SmoothPPO.fused_terms`)."""
+    """(rows of the pass, action_dim) all of them: a loss that takes them whole keeps their slicing (and its
+    backward) inside its own region (see :meth:`SmoothPPO.fused_terms`)."""
     hidden: torch.Tensor | None = None
-    """(len(means)·batch, hidden) the actor's last hidden layer, same rows; only for actors with a predictor
+    """(rows of the pass, hidden) the actor's last hidden layer, same rows; only for actors with a predictor
     head (:class:`~asap_robotics.rl.models.PredictorMLPModel`), whose head the method applies itself."""
+    starts: dict[str, int] | None = None
+    """The first row of each state of ``means`` in ``stacked_means`` (each spans ``batch`` rows). In the
+    ``"transitions"`` layout the blocks follow one another in the order of ``means``; in the
+    ``"trajectories"`` layout a history neighbour's block overlaps s_t's, shifted by its lag."""
 
 
 @dataclass
@@ -179,6 +191,11 @@ class SmoothPPO(PPO):
       ``graph_smoothness`` excludes it.
 
     On the CPU all of these default to off: there the kernels cost their arithmetic.
+
+    ``mini_batch_layout`` (:mod:`asap_robotics.rl.mini_batches`): ``"transitions"`` (default) shuffles
+    transitions as rsl-rl does; ``"trajectories"`` batches whole env rollouts, so that the history
+    neighbours are rows of the s_t pass itself (ASAP's pass shrinks from 3 to (T + 2) / T rows per
+    transition). Both update paths follow it, for every method and for plain PPO alike.
     """
 
     smoothness_weights: dict[str, float]
@@ -186,6 +203,10 @@ class SmoothPPO(PPO):
     stores_critic_neighbours: ClassVar[bool] = False
     """Whether the neighbouring states are stored for the critic's observation groups too, not only for
     the actor's (see :meth:`history_groups`)."""
+    history_neighbours: ClassVar[dict[str, int]] = {}
+    """The neighbour states that are s_{t-lag} of the same env, name -> lag (at most 2): evaluated with s_t
+    in every pass (:meth:`evaluate_actor`), from the stored neighbours (``"transitions"`` layout) or from
+    the rows of the earlier steps of the same mini-batch (``"trajectories"``)."""
     graph_capture: Capture = staticmethod(torch.cuda.make_graphed_callables)  # type: ignore[assignment]
     """What records a region's CUDA graphs (see :class:`~asap_robotics.rl.graphed.GraphedLoss`)."""
 
@@ -200,15 +221,19 @@ class SmoothPPO(PPO):
         compile_smoothness: bool | None = None,
         compile_mode: str | None = None,
         capture_update: bool | None = None,
+        mini_batch_layout: MiniBatchLayout = "transitions",
         **ppo_kwargs,
     ) -> None:
         name = type(self).__name__
+        self.mini_batch_layout: MiniBatchLayout = check_layout(mini_batch_layout)
         _refuse_extensions(name, rnd_cfg, symmetry_cfg)
         if actor.is_recurrent or critic.is_recurrent:
             raise ValueError(f"{name} does not support recurrent actor or critic models")
         if actor.distribution is None:
             raise ValueError(f"{name} needs a stochastic actor (distribution_cfg)")
         super().__init__(actor, critic, storage, **ppo_kwargs)
+        if self.mini_batch_layout == "trajectories":
+            envs_per_trajectory_mini_batch(storage.num_envs, self.num_mini_batches)  # raises if none
         self.smoothness_weights = {}
         on_cuda = torch.device(self.device).type == "cuda"
         if graph_smoothness and compile_smoothness:
@@ -281,7 +306,8 @@ class SmoothPPO(PPO):
         return groups
 
     def neighbour_states(self, batch: RolloutStorage.Batch) -> dict[str, ActorState]:
-        """Extra actor inputs to evaluate together with s_t, by name (none for plain PPO)."""
+        """Extra actor inputs to evaluate together with s_t, by name, besides the
+        :attr:`history_neighbours` (e.g. perturbed copies of s_t; none for plain PPO)."""
         return {}
 
     def smoothness_losses(self, batch: RolloutStorage.Batch, actor: ActorPass) -> dict[str, torch.Tensor]:
@@ -459,7 +485,7 @@ class SmoothPPO(PPO):
         names."""
         sums: torch.Tensor | None = None
         keys: list[str] = []
-        for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
+        for batch in self._mini_batches():
             result = self.mini_batch_loss(batch)
             if result.kl_mean is not None:
                 self._adapt_learning_rate(result.kl_mean)
@@ -469,6 +495,25 @@ class SmoothPPO(PPO):
             keys = list(result.logged)
         assert sums is not None
         return sums, keys
+
+    def _mini_batches(self) -> Iterator[RolloutStorage.Batch]:
+        """The eager loop's mini-batches of every epoch: rsl-rl's generator in the ``"transitions"`` layout,
+        whole env rollouts in the ``"trajectories"`` layout (:mod:`asap_robotics.rl.mini_batches`)."""
+        storage = self.storage
+        if self.mini_batch_layout == "transitions":
+            yield from storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
+            return
+        rows = mini_batch_rows(
+            self.mini_batch_layout,
+            storage.num_transitions_per_env,
+            storage.num_envs,
+            self.num_mini_batches,
+            self.device,
+        )
+        sources, advantages = flat_sources(storage), storage.advantages.flatten(0, 1)
+        for _ in range(self.num_learning_epochs):
+            for mini_batch in rows:
+                yield gather(sources, advantages, mini_batch)
 
     def mini_batch_loss(self, batch: RolloutStorage.Batch) -> MiniBatchLoss:
         """PPO's loss on one mini-batch plus the method's smoothness terms, and the KL of the s_t rows for
@@ -541,16 +586,41 @@ class SmoothPPO(PPO):
         self.optimizer.step()
 
     def evaluate_actor(self, batch: RolloutStorage.Batch) -> ActorPass:
-        """μ on s_t and every neighbour state, in one forward; sets the distribution from s_t."""
-        batch_size = batch.observations.batch_size[0]  # type: ignore[union-attr]
-        neighbours = self.neighbour_states(batch)
-        names = ["t", *neighbours]
-        if neighbours:
-            current = self.current_state(batch)
+        """μ on s_t, the history neighbours and the method's other neighbour states, in one forward; sets
+        the distribution from the s_t rows.
+
+        The pass's rows: in the ``"transitions"`` layout s_t, then each history neighbour from its stored
+        copy, then the other states, one block of ``batch`` rows each. In the ``"trajectories"`` layout
+        (rows time-major, ``envs`` per step) the history neighbours need no rows of their own: the pass
+        starts with the ``depth`` states before the rollout (the stored neighbours of the first step's
+        rows, oldest first, ``envs`` rows each), then s_t, so that s_{t-lag} of every row sits
+        ``lag·envs`` rows above it; then the other states.
+        """
+        rows = batch.observations.batch_size[0]  # type: ignore[union-attr]
+        history = self.history_neighbours
+        blocks: list[ActorState] = []
+        if self.mini_batch_layout == "trajectories" and history:
+            envs = rows // self.storage.num_transitions_per_env
+            depth = max(history.values())
+            for lag in range(depth, 0, -1):
+                before_rollout = self.previous_state(batch, lag)
+                blocks.append({group: value[:envs] for group, value in before_rollout.items()})
+            first_of_t = depth * envs
+            starts = {"t": first_of_t, **{name: first_of_t - lag * envs for name, lag in history.items()}}
+            blocks.append(self.current_state(batch))
+        else:
+            starts = {"t": 0, **{name: (i + 1) * rows for i, name in enumerate(history)}}
+            blocks.append(self.current_state(batch))
+            blocks += [self.previous_state(batch, lag) for lag in history.values()]
+        end = sum(next(iter(block.values())).shape[0] for block in blocks)
+        for name, state in self.neighbour_states(batch).items():
+            blocks.append(state)
+            starts[name] = end
+            end += rows
+        if len(blocks) > 1:
             # A plain dict: the actor only looks its groups up, and a TensorDict costs host time to build.
             actor_input: Mapping[str, torch.Tensor] = {
-                group: torch.cat([current[group], *(state[group] for state in neighbours.values())])
-                for group in self._actor_groups
+                group: torch.cat([block[group] for block in blocks]) for group in self._actor_groups
             }
         else:
             actor_input = batch.observations  # type: ignore[assignment]
@@ -562,12 +632,13 @@ class SmoothPPO(PPO):
         else:
             mlp_output, hidden = self.actor.mlp(self.actor.get_latent(actor_input)), None
         distribution = self.actor.distribution
-        distribution.update(mlp_output[:batch_size])  # type: ignore[union-attr]
+        distribution.update(mlp_output[starts["t"] : starts["t"] + rows])  # type: ignore[union-attr]
         means = distribution.deterministic_output(mlp_output).float()  # type: ignore[union-attr]
         return ActorPass(
-            means=dict(zip(names, means.split(batch_size), strict=True)),
+            means={name: means[start : start + rows] for name, start in starts.items()},
             stacked_means=means,
             hidden=hidden,
+            starts=starts,
         )
 
     def _adapt_learning_rate(self, kl_mean: torch.Tensor) -> None:
