@@ -15,10 +15,13 @@ measures, on one device:
     ships, and PPO and ASAP in the loop users train with (SmoothPPO's), each eagerly (mini-batch by
     mini-batch) and captured (every mini-batch step one CUDA-graph replay; on the CPU the same step run
     eagerly), after a check that the captured update computes the eager one's losses, parameters and
-    learning rate (``captured_vs_eager``); with ``--compiled-terms`` (CUDA) also ASAP with its terms
-    compiled, in the eager loop instead of graphed and inside the captured step;
+    learning rate (``captured_vs_eager``); PPO and ASAP captured also with whole-trajectory mini-batches
+    (``mini_batch_layout="trajectories"``, ASAP's checked against its eager loop too); with
+    ``--compiled-terms`` (CUDA) also ASAP with its terms compiled, in the eager loop instead of graphed and
+    inside the captured step;
 (e) training throughput: env steps/s of ``Runner.learn`` itself (tensorboard writer, checkpoints, the
-    per-iteration log) for PPO and ASAP on the defaults (captured update on CUDA) and in the eager loop,
+    per-iteration log) for PPO and ASAP on the defaults (captured update on CUDA), in the eager loop and
+    with whole-trajectory mini-batches,
     timed from one iteration's log to the next after warm-up iterations, beside the collection-only rate
     (rollouts with the logger's bookkeeping, no update).
 

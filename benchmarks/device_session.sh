@@ -17,6 +17,8 @@
 #                                                         # TASKS= narrows, TASK_ITERATIONS="lift:1282" stops
 #                                                         # a task's runs there, e.g. to equalize them;
 #                                                         # SEEDS="42 43 44", ALGOS="ppo asap caps gradcaps")
+#                                                         # (seeds and tasks: TRAIN_FLAGS= adds train.py flags
+#                                                         # to new runs, e.g. "--mini-batch-layout trajectories")
 #   bash benchmarks/device_session.sh training 540        # every task at its reference count, then reach at
 #                                                         # 1024/8192/16384, then the update profile at 4096:
 #                                                         # env, update (eager/captured, checked) and training
@@ -38,8 +40,9 @@ seeds() {
   # (the one this call writes to $OUT). Runs start fresh otherwise: the checkpoints under
   # results/reach_gpu_h100 are from before the PPO baseline ran through the same loop as ASAP.
   archive=; [ -f runs/device/reach_seeds.tar.gz ] && archive="--archive-in runs/device/reach_seeds.tar.gz"
+  extra=; [ -n "${TRAIN_FLAGS:-}" ] && extra="-- $TRAIN_FLAGS"
   python benchmarks/seeds.py --task reach --algos ${ALGOS:-ppo asap} --seeds 42 43 44 --root /tmp/reach_seeds \
-    $archive --archive-out "$OUT/reach_seeds.tar.gz" --budget-s "$1" --grace-s 30 > "$OUT/seeds.log" 2>&1
+    $archive --archive-out "$OUT/reach_seeds.tar.gz" --budget-s "$1" --grace-s 30 $extra > "$OUT/seeds.log" 2>&1
   grep -v "^started" "$OUT/seeds.log" | tail -n 20 | cut -c1-300
 }
 
@@ -150,7 +153,9 @@ print('$task: step graph ok')" > "/tmp/task_runs/$task.smoke" 2>&1 &
   budget=$(($1 - (SECONDS - start)))
   for task in ${TASKS:-lift repose anymal_rough}; do
     tail -n 1 "/tmp/task_runs/$task.smoke" | cut -c1-300
-    extra=; grep -q "as a CUDA graph failed" "/tmp/task_runs/$task.smoke" && extra="-- --no-step-graph"
+    flags=${TRAIN_FLAGS:-}
+    grep -q "as a CUDA graph failed" "/tmp/task_runs/$task.smoke" && flags="$flags --no-step-graph"
+    extra=; [ -n "${flags// /}" ] && extra="-- $flags"
     archive=; [ -f "runs/device/$task.tar.gz" ] && archive="--archive-in runs/device/$task.tar.gz"
     iterations=; for item in ${TASK_ITERATIONS:-}; do
       [ "${item%%:*}" = "$task" ] && iterations="--max-iterations ${item##*:}"

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import sys
 
 import pytest
 
@@ -72,3 +74,24 @@ def test_bench_sizes_per_task_and_their_errors() -> None:
         bench.sizes_by_task(["reach=many"], names, reference)
     with pytest.raises(ValueError, match="--num-envs must be at least 1, got 0"):
         bench.sizes_by_task(["0"], names, reference)
+
+
+def test_update_layouts_benchmark_times_both_layouts(tmp_path) -> None:
+    sys.path.insert(
+        0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
+    )
+    import update_layouts
+
+    out = tmp_path / "layouts.json"
+    assert (
+        update_layouts.main(["--num-envs", "8", "--device", "cpu", "--repeats", "1", "--out", str(out)]) == 0
+    )
+    report = json.loads(out.read_text())
+    assert set(report["update_ms"]) == {
+        "ppo_transitions",
+        "asap_transitions",
+        "ppo_trajectories",
+        "asap_trajectories",
+    }
+    assert all(value > 0 for value in report["update_ms"].values())
+    assert report["asap_over_ppo_trajectories"] > 0 and report["asap_trajectories_over_ppo_transitions"] > 0
