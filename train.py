@@ -29,7 +29,7 @@ from asap_robotics import cli
 from asap_robotics.config import EnvConfig, to_jsonable
 from asap_robotics.files import read_json, write_json
 from asap_robotics.rl.config import ALGORITHMS, train_cfg
-from asap_robotics.rl.mini_batches import LAYOUTS
+from asap_robotics.rl.mini_batches import LAYOUTS, envs_per_trajectory_mini_batch
 from asap_robotics.rl.runner import Runner, checkpoints_newest_first, resume_checkpoint
 from asap_robotics.sim import resolve_device
 
@@ -179,13 +179,16 @@ def new_run(args: argparse.Namespace, device: str, world_size: int) -> tuple[dic
     if args.mini_batch_layout:
         agent.mini_batch_layout = args.mini_batch_layout
     cfg = train_cfg(agent, algo, overrides)
+    num_envs = args.num_envs or (task.num_envs if on_gpu else CPU_NUM_ENVS)
+    if cfg["algorithm"].get("mini_batch_layout") == "trajectories":
+        envs_per_trajectory_mini_batch(num_envs, cfg["algorithm"]["num_mini_batches"])  # one env at least
     seed = agent.seed if args.seed is None else args.seed
     cfg["task"] = name
     cfg["seed"] = seed
     config = {
         "task": name,
         "algo": algo,
-        "num_envs": args.num_envs or (task.num_envs if on_gpu else CPU_NUM_ENVS),
+        "num_envs": num_envs,
         "seed": seed,
         "world_size": world_size,
         "algorithm": cfg["algorithm"],

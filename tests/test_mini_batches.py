@@ -96,3 +96,11 @@ def test_trajectory_rows_give_the_losses_of_the_stored_neighbours(algo: str) -> 
     extra = {"caps": 1}.get(algo, 0)  # CAPS's perturbed copy of s_t
     assert shared_rows == (steps + depth) * envs + extra * steps * envs
     assert stored_rows == (1 + len(runner.alg.history_neighbours) + extra) * steps * envs
+
+
+def test_a_trajectory_trained_policy_loads_into_a_single_env_for_evaluation() -> None:
+    # play.py and compare build the algorithm on one env: fewer envs than mini-batches, never updated.
+    runner = make_runner("asap", CountingEnv(num_envs=1), mini_batch_layout="trajectories")
+    assert runner.alg.mini_batch_layout == "trajectories"
+    with torch.inference_mode():
+        assert runner.alg.get_policy()(runner.env.get_observations()).shape == (1, 2)

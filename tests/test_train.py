@@ -203,6 +203,11 @@ def test_bad_input_gives_one_line(tmp_path, args: list[str], message: str) -> No
         (["--temporal-form", "loose"], "argument --temporal-form: invalid choice: 'loose'"),
         (["--lambda-s"], "argument --lambda-s: expected one argument"),
         (["--lambda-s", "0.5"], "--lambda-s is not used by algo ppo; it is used by asap, caps"),
+        (
+            ["--mini-batch-layout", "trajectories", "--num-envs", "2"],
+            "mini_batch_layout 'trajectories' needs at least one env per mini-batch: 2 envs, 4 mini-batches",
+        ),
+        (["--mini-batch-layout", "episodes"], "argument --mini-batch-layout: invalid choice: 'episodes'"),
     ],
 )
 def test_bad_values_are_refused_before_anything_is_written(tmp_path, args: list[str], message: str) -> None:

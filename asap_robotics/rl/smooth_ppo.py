@@ -53,7 +53,6 @@ from asap_robotics.rl.graphed import Capture, GraphedLoss
 from asap_robotics.rl.mini_batches import (
     MiniBatchLayout,
     check_layout,
-    envs_per_trajectory_mini_batch,
     flat_sources,
     gather,
     mini_batch_rows,
@@ -232,8 +231,6 @@ class SmoothPPO(PPO):
         if actor.distribution is None:
             raise ValueError(f"{name} needs a stochastic actor (distribution_cfg)")
         super().__init__(actor, critic, storage, **ppo_kwargs)
-        if self.mini_batch_layout == "trajectories":
-            envs_per_trajectory_mini_batch(storage.num_envs, self.num_mini_batches)  # raises if none
         self.smoothness_weights = {}
         on_cuda = torch.device(self.device).type == "cuda"
         if graph_smoothness and compile_smoothness:
