@@ -2,7 +2,9 @@
 
 A run's method is the ``algo`` of its ``config.json``. Every run is compared at one checkpoint, its newest
 or, with ``iteration=N``, its ``model_N.pt``; they must all hold the same number of training iterations,
-otherwise :func:`compare` refuses with a one-line error naming each run's checkpoint and iterations.
+otherwise :func:`compare` refuses with a one-line error naming each run's checkpoint and iterations. The
+runs must also have trained alike (:func:`check_equal_training`): a method's runs differ in their seed only,
+and every method's PPO (env count, rollout, PPO settings, mini-batch layout) is the same.
 
 Each checkpoint is evaluated twice with :mod:`asap_robotics.evaluate` (the paper's protocol: the task's
 training env with its observation noise on unless switched off, one env, 10 episodes): with sampled
@@ -32,7 +34,7 @@ import math
 import os
 import textwrap
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -53,7 +55,7 @@ from asap_robotics.evaluate import (
     settings,
 )
 from asap_robotics.files import write_json
-from asap_robotics.rl.config import ALGORITHM_LABELS, ALGORITHMS
+from asap_robotics.rl.config import ALGORITHM_LABELS, ALGORITHMS, PPOConfig
 from asap_robotics.rl.runner import latest_checkpoint
 
 MODES = ("sampled", "deterministic")
@@ -129,6 +131,59 @@ def check_equal_iterations(checkpoints: dict[str, str]) -> int:
         f"the runs' checkpoints are at different training iterations ({found}); compare them at equal "
         f"ones with --iteration N ({offer})"
     )
+
+
+SPEED_SETTINGS = frozenset({"capture_update", "graph_smoothness", "compile_smoothness", "compile_mode"})
+"""Algorithm settings that change how fast an update runs, not what it computes."""
+
+SHARED_SETTINGS = (
+    "num_envs",
+    "num_steps_per_env",
+    "mini_batch_layout",
+    *(field.name for field in fields(PPOConfig)),
+)
+"""What every method of a comparison must have trained with alike: PPO itself, around the method's terms."""
+
+
+def training_settings(config: dict[str, Any]) -> dict[str, Any]:
+    """A run's training settings from its ``config.json``, besides its seed and the speed switches: env
+    count, rollout length and every algorithm setting (PPO's and the method's)."""
+    train_cfg = config.get("train_cfg", {})
+    algorithm = {k: v for k, v in train_cfg.get("algorithm", {}).items() if k not in SPEED_SETTINGS}
+    algorithm.setdefault("mini_batch_layout", "transitions")  # runs from before the setting
+    return {
+        "num_envs": config.get("num_envs"),
+        "num_steps_per_env": train_cfg.get("num_steps_per_env"),
+        **algorithm,
+    }
+
+
+def check_equal_training(configs: dict[str, dict[str, Any]]) -> None:
+    """A one-line error unless the runs (run -> ``config.json``) trained alike: the runs of one method may
+    differ in their seed only, and all methods share :data:`SHARED_SETTINGS` (the comparison is of the
+    methods' terms, not of their PPO)."""
+    settings = {run: training_settings(config) for run, config in configs.items()}
+    first_of_method: dict[str, str] = {}
+    for run, config in configs.items():
+        method = config["algo"]
+        other = first_of_method.setdefault(method, run)
+        for key in sorted(settings[run].keys() | settings[other].keys()):
+            ours, theirs = settings[run].get(key), settings[other].get(key)
+            if ours != theirs:
+                raise ValueError(
+                    f"the {label(method)} runs trained differently: {other} has {key} {theirs!r}, {run} has "
+                    f"{ours!r}; a method's runs may differ in their seed only (compare the variants apart)"
+                )
+    reference = next(iter(configs))
+    for run in first_of_method.values():
+        for key in SHARED_SETTINGS:
+            ours, theirs = settings[run].get(key), settings[reference].get(key)
+            if ours != theirs:
+                raise ValueError(
+                    f"the methods trained with different {key}: {label(configs[reference]['algo'])} "
+                    f"({reference}) {theirs!r}, {label(configs[run]['algo'])} ({run}) {ours!r}; a fair "
+                    "comparison trains every method's PPO alike"
+                )
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -501,6 +556,7 @@ def compare(
         raise ValueError(f"runs of different tasks cannot be compared ({found})")
     task = next(iter(run_tasks.values()))
     spec = tasks.get(task)
+    check_equal_training({run: read_run_config(path) for run, path in checkpoints.items()})
     if allow_unequal_iterations:
         run_iterations = {run: checkpoint_iterations(path) for run, path in checkpoints.items()}
         unequal = len(set(run_iterations.values())) > 1

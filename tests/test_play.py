@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
@@ -24,6 +25,7 @@ import train
 from asap_robotics import render
 from asap_robotics.compare import compare
 from asap_robotics.evaluate import load_policy, load_report, rollout
+from asap_robotics.rl.runner import latest_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 REACH_MAX_EPISODE_LENGTH = 360
@@ -219,6 +221,43 @@ def test_compare_refuses_unequal_iterations_and_compares_a_chosen_one(
     summary = json.loads((out / "compare.json").read_text())
     assert summary["iterations"] == [1, 2] and summary["equal_iterations"] is False
     assert (out / "table.md").read_text().startswith("**Warning: these checkpoints are at UNEQUAL")
+
+
+def test_compare_refuses_runs_that_trained_differently(runs: dict[str, Path], tmp_path: Path) -> None:
+    """A method's runs may differ in their seed (and speed switches) only; every method's PPO is the same."""
+    from asap_robotics.compare import check_equal_training, read_run_config
+
+    configs = {name: read_run_config(latest_checkpoint(str(path))) for name, path in runs.items()}
+
+    def variant(name: str, **algorithm: object) -> dict:
+        config = copy.deepcopy(configs[name])
+        config["train_cfg"]["algorithm"].update(algorithm)
+        return config
+
+    seed_and_speed = {**variant("asap", capture_update=True, compile_smoothness=True), "seed": 7}
+    check_equal_training({"ppo": configs["ppo"], "asap": configs["asap"], "asap_s7": seed_and_speed})
+    with pytest.raises(
+        ValueError, match=r"^the ASAP runs trained differently: asap has lambda_s 1.0, asap_l"
+    ):
+        check_equal_training({"asap": configs["asap"], "asap_l": variant("asap", lambda_s=0.5)})
+    with pytest.raises(
+        ValueError, match=r"^the methods trained with different mini_batch_layout: PPO \(ppo\)"
+    ):
+        layout = variant("asap", mini_batch_layout="trajectories")
+        check_equal_training({"ppo": configs["ppo"], "asap": layout})
+    more_envs = {**configs["asap"], "num_envs": 2 * configs["asap"]["num_envs"]}
+    with pytest.raises(ValueError, match=r"^the methods trained with different num_envs"):
+        check_equal_training({"ppo": configs["ppo"], "asap": more_envs})
+
+    # Through play.py compare, before anything is evaluated
+    other = tmp_path / "asap_lambda"
+    shutil.copytree(runs["asap"], other)
+    config = json.loads((other / "config.json").read_text())
+    config["train_cfg"]["algorithm"]["lambda_s"] = 0.5
+    (other / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match="a method's runs may differ in their seed only") as error:
+        play.main(["compare", str(runs["asap"]), str(other), "--out", str(tmp_path / "c")])
+    assert "\n" not in str(error.value) and not (tmp_path / "c").exists()
 
 
 def test_pareto_front_keeps_the_points_no_other_beats() -> None:
