@@ -10,7 +10,7 @@ adaptive learning rate.
 
 - The mini-batch is gathered inside the step from the rollout storage through a static index buffer,
   into which each mini-batch's rows are copied: drawn on the device once per update and shared by the
-  epochs (:func:`~asap_robotics.rl.mini_batches.mini_batch_rows`; in the ``"transitions"`` layout
+  epochs (:meth:`SmoothPPO.draw_mini_batch_rows`; in the ``"transitions"`` layout
   rsl-rl's own ``randperm``, so the order is rsl-rl's). The advantages are copied
   once per update into a static buffer (rsl-rl's ``compute_returns`` rebinds them); every other field is
   read where the storage keeps it.
@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import torch
 from rsl_rl.storage import RolloutStorage
 
-from asap_robotics.rl.mini_batches import flat_sources, gather, mini_batch_rows
+from asap_robotics.rl.mini_batches import flat_sources, gather
 
 if TYPE_CHECKING:
     from asap_robotics.rl.smooth_ppo import SmoothPPO
@@ -303,16 +303,8 @@ class CapturedUpdate:
         alg = self.alg
         if alg.learning_rate != self._published_learning_rate:  # set from outside since the last update
             self.set_learning_rate(alg.learning_rate)
-        storage = alg.storage
-        # One draw per update, walked once per epoch (rsl-rl's generator in the "transitions" layout)
-        rows = mini_batch_rows(
-            alg.mini_batch_layout,
-            storage.num_transitions_per_env,
-            storage.num_envs,
-            alg.num_mini_batches,
-            alg.device,
-        )
-        self._bind(storage, rows.shape[1])
+        rows = alg.draw_mini_batch_rows()
+        self._bind(alg.storage, rows.shape[1])
         if self._sums is not None:
             self._sums.zero_()
         for _ in range(alg.num_learning_epochs):

@@ -11,9 +11,10 @@ travel *inside* each transition instead:
   ``stores_critic_neighbours`` and the critic's groups are remembered too;
 - ``act`` adds them to the observation TensorDict under ``"<group>@t-1"``, ``"<group>@t-2"`` (one per
   remembered observation group) and ``"valid@t-1"``, ``"valid@t-2"`` (bool per env);
-- the storage, built from that augmented template, stores them with every transition, and rsl-rl's own
-  ``mini_batch_generator`` shuffles them together with s_t, so masks and states stay aligned. Actor and
-  critic read only their ``obs_groups`` keys and never see the extra ones.
+- the storage, built from that augmented template, stores them with every transition, and the mini-batch
+  draw (rsl-rl's shuffle by default, :mod:`asap_robotics.rl.mini_batches`) takes them together with s_t,
+  so masks and states stay aligned. Actor and critic read only their ``obs_groups`` keys and never see the
+  extra ones.
 
 ``valid@t-1`` is True when no episode ended between s_{t-1} and s_t; ``valid@t-2`` when none ended
 between s_{t-2} and s_t. The history persists across rollouts (the first step of a rollout has the last
@@ -477,7 +478,7 @@ class SmoothPPO(PPO):
         return dict(zip(keys, values, strict=True))
 
     def _eager_epochs(self) -> tuple[torch.Tensor, list[str]]:
-        """rsl-rl's loop over its mini-batch generator, the learning rate adapted on the host; returns the
+        """rsl-rl's loop over the mini-batches, the learning rate adapted on the host; returns the
         sums of the logged losses (on the device: a float per mini-batch would wait for the GPU) and their
         names."""
         sums: torch.Tensor | None = None
@@ -493,21 +494,23 @@ class SmoothPPO(PPO):
         assert sums is not None
         return sums, keys
 
-    def _mini_batches(self) -> Iterator[RolloutStorage.Batch]:
-        """The eager loop's mini-batches of every epoch: rsl-rl's generator in the ``"transitions"`` layout,
-        whole env rollouts in the ``"trajectories"`` layout (:mod:`asap_robotics.rl.mini_batches`)."""
+    def draw_mini_batch_rows(self) -> torch.Tensor:
+        """(mini-batches, rows) of this update, in :attr:`mini_batch_layout`, drawn once and walked by every
+        epoch (in the ``"transitions"`` layout rsl-rl's own draw); both update paths read them."""
         storage = self.storage
-        if self.mini_batch_layout == "transitions":
-            yield from storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
-            return
-        rows = mini_batch_rows(
+        return mini_batch_rows(
             self.mini_batch_layout,
             storage.num_transitions_per_env,
             storage.num_envs,
             self.num_mini_batches,
             self.device,
         )
-        sources, advantages = flat_sources(storage), storage.advantages.flatten(0, 1)
+
+    def _mini_batches(self) -> Iterator[RolloutStorage.Batch]:
+        """The eager loop's mini-batches of every epoch (those of rsl-rl's generator in the ``"transitions"``
+        layout, whole env rollouts in the ``"trajectories"`` layout; :mod:`asap_robotics.rl.mini_batches`)."""
+        rows = self.draw_mini_batch_rows()
+        sources, advantages = flat_sources(self.storage), self.storage.advantages.flatten(0, 1)
         for _ in range(self.num_learning_epochs):
             for mini_batch in rows:
                 yield gather(sources, advantages, mini_batch)
@@ -605,11 +608,12 @@ class SmoothPPO(PPO):
             first_of_t = depth * envs
             starts = {"t": first_of_t, **{name: first_of_t - lag * envs for name, lag in history.items()}}
             blocks.append(self.current_state(batch))
+            end = first_of_t + rows
         else:
             starts = {"t": 0, **{name: (i + 1) * rows for i, name in enumerate(history)}}
             blocks.append(self.current_state(batch))
             blocks += [self.previous_state(batch, lag) for lag in history.values()]
-        end = sum(next(iter(block.values())).shape[0] for block in blocks)
+            end = (1 + len(history)) * rows
         for name, state in self.neighbour_states(batch).items():
             blocks.append(state)
             starts[name] = end
