@@ -3,7 +3,9 @@
 Reads ``<results>/<task>/compare.json`` of every registered task that has one (written by
 ``python play.py compare ... --out results/<task>``) and writes one markdown table: per task, PPO's and
 ASAP's re and sm (sampled actions, mean (std) over seeds), the PPO → ASAP change, the training iterations
-compared and the paper's numbers beside them. Tasks without a comparison yet are listed as such.
+compared, the card the runs trained on and the paper's numbers beside them. Tasks without a comparison yet
+are listed as such. With ``--out``, each task's ``<results>/<task>/differences.md`` (a few hand-written
+sentences: where our numbers differ from the paper's and why) follows the table.
 """
 
 from __future__ import annotations
@@ -36,8 +38,8 @@ def _change(base: float, other: float) -> str:
 def table4(results: str) -> str:
     lines = [
         "| task | iterations | seeds | PPO re | PPO sm | ASAP re | ASAP sm | Δre | Δsm "
-        "| paper PPO re / sm | paper ASAP re / sm |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| paper PPO re / sm | paper ASAP re / sm | trained on |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for name, spec in tasks.TASKS.items():
         paper = spec.paper_results
@@ -46,7 +48,8 @@ def table4(results: str) -> str:
         ]
         path = os.path.join(results, name, "compare.json")
         if not os.path.isfile(path):
-            lines.append(f"| {name} | not compared yet | | | | | | | | {paper_cells[0]} | {paper_cells[1]} |")
+            blank = " | " * 6  # seven empty cells: seeds, re and sm of both methods, both changes
+            lines.append(f"| {name} | not compared yet |{blank}| {paper_cells[0]} | {paper_cells[1]} | |")
             continue
         with open(path) as f:
             report = json.load(f)
@@ -60,10 +63,32 @@ def table4(results: str) -> str:
         ]
         lines.append(
             f"| {name} | {', '.join(map(str, iterations))} | "
-            + " | ".join(cells + changes + paper_cells)
+            + " | ".join(cells + changes + paper_cells + [_cards(results, name, report["runs"])])
             + " |"
         )
     return "\n".join(lines)
+
+
+def _cards(results: str, task: str, runs: list[dict]) -> str:
+    """The cards the compared runs trained on, from each released run's ``metrics.json``."""
+    names = set()
+    for run in runs:
+        path = os.path.join(results, task, os.path.basename(run.get("run", "")), "metrics.json")
+        if os.path.isfile(path):
+            with open(path) as f:
+                names.add(json.load(f).get("device_name") or "—")
+    return ", ".join(sorted(names)) or "—"
+
+
+def differences(results: str) -> str:
+    """Each compared task's hand-written note on where it differs from the paper, as a markdown list."""
+    notes = []
+    for name in tasks.TASKS:
+        path = os.path.join(results, name, "differences.md")
+        if os.path.isfile(path):
+            with open(path) as f:
+                notes.append(f"- **{name}**: " + " ".join(f.read().split()))
+    return "\n".join(notes)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
                 "PPO's value (sm: negative is smoother). The paper's numbers: its Table 4 (Isaac Lab, "
                 "rl_games PPO).\n"
             )
+            notes = differences(args.results)
+            if notes:
+                f.write("\nWhere ours differs from the paper, and why:\n\n" + notes + "\n")
     return 0
 
 

@@ -87,12 +87,17 @@ def test_table4_puts_each_compared_task_beside_the_paper(tmp_path) -> None:
         {"method": "ppo", "runs": 3, "re_mean": 2.0, "re_std": 0.5, "sm_mean": 1.0, "sm_std": 0.1},
         {"method": "asap", "runs": 3, "re_mean": 2.5, "re_std": math.nan, "sm_mean": 0.75, "sm_std": 0.2},
     ]
-    report = {"table": rows, "runs": [{"iterations": 500}] * 6}
-    (tmp_path / "lift").mkdir()
+    report = {"table": rows, "runs": [{"iterations": 500, "run": "somewhere/lift/ppo_s42"}] * 6}
+    (tmp_path / "lift" / "ppo_s42").mkdir(parents=True)
     (tmp_path / "lift" / "compare.json").write_text(json.dumps(report))
+    (tmp_path / "lift" / "ppo_s42" / "metrics.json").write_text(json.dumps({"device_name": "NVIDIA H200"}))
+    (tmp_path / "lift" / "differences.md").write_text("Ours lifts\nhigher.\n")
     lines = {line.split(" | ")[0].strip("| "): line for line in table4.table4(str(tmp_path)).splitlines()}
     assert lines["lift"] == (
         "| lift | 500 | 3 | 2.000 (0.500) | 1.000 (0.100) | 2.500 | 0.750 (0.200) | +25.0 % | -25.0 % "
-        "| 136.100 / 2.315 | 134.000 / 0.926 |"
+        "| 136.100 / 2.315 | 134.000 / 0.926 | NVIDIA H200 |"
     )
     assert lines["reach"].startswith("| reach | not compared yet |")
+    assert lines["reach"].count("|") == lines["lift"].count("|")
+    table4.main(["--results", str(tmp_path), "--out", str(tmp_path / "table4.md")])
+    assert "- **lift**: Ours lifts higher." in (tmp_path / "table4.md").read_text()
