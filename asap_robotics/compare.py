@@ -30,6 +30,7 @@ comes from its registry entry: extra table columns, the joint of the Δa plot, t
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import textwrap
@@ -83,6 +84,16 @@ class RunResult:
 # -------------------------------------------------------------------------------------------------------
 # Which checkpoints: one per run, all after the same number of training iterations
 # -------------------------------------------------------------------------------------------------------
+
+
+def trained_on(run: str) -> str | None:
+    """The device ``train.py`` recorded in the run's ``metrics.json`` (a card's name, or ``cpu``)."""
+    path = os.path.join(run, "metrics.json")
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        metrics = json.load(f)
+    return metrics.get("device_name") or metrics.get("device")
 
 
 def checkpoint_names(run: str) -> dict[int, str]:
@@ -661,6 +672,7 @@ def compare(
                     "seed": sampled.seed,
                     "checkpoint": sampled.checkpoint,
                     "iterations": sampled.iterations,
+                    "trained_on": trained_on(sampled.run),
                     "reports": {mode: results[mode][i].report_path for mode in MODES},
                     "summary": {mode: results[mode][i].report["summary"] for mode in MODES},
                 }

@@ -35,7 +35,9 @@ def _change(base: float, other: float) -> str:
     return f"{100.0 * (other - base) / abs(base):+.1f} %"
 
 
-def table4(results: str) -> str:
+def table4(results: str, folders: dict[str, str] | None = None) -> str:
+    """The markdown table; ``folders`` maps a task to its comparison folder if not ``<results>/<task>``."""
+    folders = folders or {}
     lines = [
         "| task | iterations | seeds | PPO re | PPO sm | ASAP re | ASAP sm | Δre | Δsm "
         "| paper PPO re / sm | paper ASAP re / sm | trained on |",
@@ -46,7 +48,8 @@ def table4(results: str) -> str:
         paper_cells = [
             f"{paper[m][0]:.3f} / {paper[m][1]:.3f}" if m in paper else "—" for m in ("ppo", "asap")
         ]
-        path = os.path.join(results, name, "compare.json")
+        task_dir = folders.get(name, os.path.join(results, name))
+        path = os.path.join(task_dir, "compare.json")
         if not os.path.isfile(path):
             blank = " | " * 6  # seven empty cells: seeds, re and sm of both methods, both changes
             lines.append(f"| {name} | not compared yet |{blank}| {paper_cells[0]} | {paper_cells[1]} | |")
@@ -63,20 +66,23 @@ def table4(results: str) -> str:
         ]
         lines.append(
             f"| {name} | {', '.join(map(str, iterations))} | "
-            + " | ".join(cells + changes + paper_cells + [_cards(results, name, report["runs"])])
+            + " | ".join(cells + changes + paper_cells + [_cards(task_dir, report["runs"])])
             + " |"
         )
     return "\n".join(lines)
 
 
-def _cards(results: str, task: str, runs: list[dict]) -> str:
-    """The cards the compared runs trained on, from each released run's ``metrics.json``."""
-    names = set()
-    for run in runs:
-        path = os.path.join(results, task, os.path.basename(run.get("run", "")), "metrics.json")
-        if os.path.isfile(path):
-            with open(path) as f:
-                names.add(json.load(f).get("device_name") or "—")
+def _cards(task_dir: str, runs: list[dict]) -> str:
+    """The devices the compared runs trained on: as ``compare.json`` records them, or else from the
+    ``metrics.json`` of the runs released in the task's folder."""
+    names = {run["trained_on"] for run in runs if run.get("trained_on")}
+    if not names and os.path.isdir(task_dir):
+        for entry in sorted(os.listdir(task_dir)):
+            path = os.path.join(task_dir, entry, "metrics.json")
+            if os.path.isfile(path):
+                with open(path) as f:
+                    metrics = json.load(f)
+                names.add(metrics.get("device_name") or metrics.get("device") or "—")
     return ", ".join(sorted(names)) or "—"
 
 
@@ -95,8 +101,21 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--results", default=os.path.join(ROOT, "results"))
     p.add_argument("--out", help="markdown file to write (default: print only)")
+    p.add_argument(
+        "--compare",
+        nargs="*",
+        default=[],
+        metavar="TASK=DIR",
+        help="a task's comparison folder where it is not <results>/<task> (e.g. reach=results/reach_cpu)",
+    )
     args = p.parse_args(argv)
-    text = table4(args.results)
+    folders = {}
+    for item in args.compare:
+        task, _, folder = item.partition("=")
+        if task not in tasks.TASKS or not folder:
+            p.error(f"--compare {item!r}: expected TASK=DIR with TASK one of {', '.join(tasks.TASKS)}")
+        folders[task] = folder
+    text = table4(args.results, folders)
     print(text)
     if args.out:
         with open(args.out, "w") as f:

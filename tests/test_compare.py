@@ -101,3 +101,10 @@ def test_table4_puts_each_compared_task_beside_the_paper(tmp_path) -> None:
     assert lines["reach"].count("|") == lines["lift"].count("|")
     table4.main(["--results", str(tmp_path), "--out", str(tmp_path / "table4.md")])
     assert "- **lift**: Ours lifts higher." in (tmp_path / "table4.md").read_text()
+
+    # A task compared elsewhere (reach on the CPU), its device as compare.json records it
+    (tmp_path / "reach_cpu").mkdir()
+    report["runs"] = [{"iterations": 300, "run": "/tmp/gone/ppo_s42", "trained_on": "cpu"}] * 6
+    (tmp_path / "reach_cpu" / "compare.json").write_text(json.dumps(report))
+    reach = table4.table4(str(tmp_path), {"reach": str(tmp_path / "reach_cpu")}).splitlines()[2]
+    assert reach.startswith("| reach | 300 | 3 |") and reach.endswith("| cpu |")
