@@ -86,11 +86,11 @@ def _cards(task_dir: str, runs: list[dict]) -> str:
     return ", ".join(sorted(names)) or "—"
 
 
-def differences(results: str) -> str:
+def differences(results: str, folders: dict[str, str] | None = None) -> str:
     """Each compared task's hand-written note on where it differs from the paper, as a markdown list."""
     notes = []
     for name in tasks.TASKS:
-        path = os.path.join(results, name, "differences.md")
+        path = os.path.join((folders or {}).get(name, os.path.join(results, name)), "differences.md")
         if os.path.isfile(path):
             with open(path) as f:
                 notes.append(f"- **{name}**: " + " ".join(f.read().split()))
@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                 "PPO's value (sm: negative is smoother). The paper's numbers: its Table 4 (Isaac Lab, "
                 "rl_games PPO).\n"
             )
-            notes = differences(args.results)
+            notes = differences(args.results, folders)
             if notes:
                 f.write("\nWhere ours differs from the paper, and why:\n\n" + notes + "\n")
     return 0

@@ -108,3 +108,6 @@ def test_table4_puts_each_compared_task_beside_the_paper(tmp_path) -> None:
     (tmp_path / "reach_cpu" / "compare.json").write_text(json.dumps(report))
     reach = table4.table4(str(tmp_path), {"reach": str(tmp_path / "reach_cpu")}).splitlines()[2]
     assert reach.startswith("| reach | 300 | 3 |") and reach.endswith("| cpu |")
+    (tmp_path / "reach_cpu" / "differences.md").write_text("Reached on the CPU.")
+    table4.main(["--compare", f"reach={tmp_path / 'reach_cpu'}", "--out", str(tmp_path / "table4.md")])
+    assert "- **reach**: Reached on the CPU." in (tmp_path / "table4.md").read_text()
