@@ -19,6 +19,8 @@
 #                                                         # SEEDS="42 43 44", ALGOS="ppo asap caps gradcaps")
 #                                                         # (seeds and tasks: TRAIN_FLAGS= adds train.py flags
 #                                                         # to new runs, e.g. "--mini-batch-layout trajectories")
+#   bash benchmarks/device_session.sh tasks_and_seeds 540 # tasks (its variables) and seeds (REACH_ALGOS) at once
+#                                                         # (MPS=1: under the CUDA multi-process service)
 #   bash benchmarks/device_session.sh training 540        # every task at its reference count, then reach at
 #                                                         # 1024/8192/16384, then the update profile at 4096:
 #                                                         # env, update (eager/captured, checked) and training
@@ -222,6 +224,29 @@ PY
   if [ "$left" -gt 40 ]; then VARIANTS=graph_compiled COMPILED_TERMS=1 profile "$left"; fi
 }
 
+tasks_and_seeds() {
+  # The task runs (tasks, with its TASKS/TASK_ITERATIONS/SEEDS/ALGOS) and the reach seeds (seeds, with
+  # REACH_ALGOS as its ALGOS) on one GPU at once for $1 s: a call that a few large runs would leave
+  # mostly idle fills it with the small ones. Reach's kernels are compiled first, once, not by every run.
+  # MPS=1 runs them under the CUDA multi-process service, so that the processes' kernels share the GPU
+  # instead of taking turns (tiny reach kernels leave most of it idle otherwise); it is stopped at the end.
+  start=$SECONDS
+  if [ -n "${MPS:-}" ]; then nvidia-cuda-mps-control -d && echo "MPS on"; fi
+  tasks $(($1 - 5)) > "$OUT/tasks.out" 2>&1 & tasks_pid=$!
+  timeout 200 python -c "
+import torch, tasks
+env = tasks.make_env('reach', 64, device='cuda', compile_step=False)
+for _ in range(6):
+    env.step(torch.zeros(64, env.num_actions, device='cuda'))
+torch.cuda.synchronize()
+print('reach: kernels compiled')" 2>&1 | tail -n 1 | cut -c1-300
+  ALGOS=${REACH_ALGOS:-ppo asap} seeds $(($1 - 5 - (SECONDS - start)))
+  wait $tasks_pid
+  cat "$OUT/tasks.out"
+  nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader
+  if [ -n "${MPS:-}" ]; then echo quit | nvidia-cuda-mps-control; fi
+}
+
 case "$1" in
   seeds) seeds "${2:-450}" ;;
   bench) bench "${2:-graph}" "${3:-280}" ;;
@@ -231,4 +256,5 @@ case "$1" in
   issue5c) issue5c "${2:-540}" ;;
   tasks) tasks "${2:-470}" ;;
   training) training "${2:-540}" ;;
+  tasks_and_seeds) tasks_and_seeds "${2:-540}" ;;
 esac
