@@ -6,13 +6,16 @@
   python play.py RUN --export                        the actor -> <run>/policy.onnx, policy.pt (TorchScript)
   python play.py compare RUN1 RUN2 ... --out DIR     re/sm table, Δa plot, spectra, re-sm scatter over runs
   python play.py compare RUN1 RUN2 ... --iteration N the same at model_N.pt of every run
+  python play.py release RUN --out DIR               DIR/: the newest checkpoint without the optimizer's
+                                                     state (a third of the size; plays, cannot resume),
+                                                     config.json and metrics.json
 
 RUN is a run folder of train.py (its newest model_*.pt) or a checkpoint file in one; the task, algo and
 networks come from the run's config.json. The evaluation is the paper's: the task's training env with its
 observation noise on (--no-observation-noise turns the noise off), one env, 10 episodes, actions sampled
 from the policy unless --deterministic asks for its mean; compare evaluates both ways. compare refuses runs
 whose checkpoints are at different training iterations: --iteration N picks model_N.pt in each.
-(To play a run folder that is literally named "compare", write ./compare.)
+(To play a run folder that is literally named "compare" or "release", write ./compare or ./release.)
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -38,7 +42,7 @@ from asap_robotics.evaluate import (
 )
 from asap_robotics.export import export_policy
 from asap_robotics.render import EnvRenderer, RenderError, video_writer
-from asap_robotics.rl.runner import latest_checkpoint
+from asap_robotics.rl.runner import checkpoints_newest_first, latest_checkpoint, release_checkpoint
 
 
 class ProgressBar:
@@ -287,10 +291,59 @@ def compare_command(args: argparse.Namespace) -> int:
     return 0
 
 
+RUN_FILES = ("config.json", "metrics.json")
+"""What a release copies beside its checkpoint: the run's config (play needs it) and its training record."""
+
+
+def parse_release_args(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="play.py release",
+        description="Write a run's checkpoint without the optimizer's state, with config.json and "
+        "metrics.json, into a folder: a policy to publish, which plays, evaluates and exports like the run.",
+    )
+    p.add_argument(
+        "run", metavar="RUN_OR_CHECKPOINT", help="run folder (its newest checkpoint) or checkpoint"
+    )
+    p.add_argument("--out", required=True, help="folder to write (created; it must hold no other checkpoint)")
+    return p.parse_args(argv)
+
+
+def release_command(args: argparse.Namespace) -> int:
+    checkpoint = latest_checkpoint(args.run)
+    run_dir = os.path.dirname(os.path.abspath(checkpoint))
+    read_run_config(checkpoint)  # a checkpoint outside a train.py run folder fails here, in one line
+    target = os.path.join(args.out, os.path.basename(checkpoint))
+    if os.path.abspath(args.out) == run_dir:
+        raise ValueError(
+            f"--out {args.out} is the run's own folder: a release there would replace its checkpoint"
+        )
+    if os.path.isdir(args.out):
+        others = [
+            p for p in checkpoints_newest_first(args.out) if os.path.basename(p) != os.path.basename(target)
+        ]
+        if others:
+            raise ValueError(
+                f"--out {args.out} already holds {os.path.basename(others[0])}: play would pick the newest "
+                "checkpoint there; give a folder without other checkpoints"
+            )
+    os.makedirs(args.out, exist_ok=True)
+    release_checkpoint(checkpoint, target)
+    for name in RUN_FILES:
+        if os.path.isfile(os.path.join(run_dir, name)):
+            shutil.copyfile(os.path.join(run_dir, name), os.path.join(args.out, name))
+    size = os.path.getsize(target) / 1e6
+    print(
+        f"released {checkpoint} -> {target} ({size:.1f} MB, from {os.path.getsize(checkpoint) / 1e6:.1f} MB)"
+    )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "compare":
         return compare_command(parse_compare_args(argv[1:]))
+    if argv and argv[0] == "release":
+        return release_command(parse_release_args(argv[1:]))
     return play(parse_play_args(argv))
 
 

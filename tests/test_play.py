@@ -340,3 +340,23 @@ def test_a_small_object_near_the_camera_is_drawn_in_a_scene_hundreds_of_metres_w
     pixels = image.astype(int)
     red = (pixels[..., 0] > 40) & (pixels[..., 0] > 2 * pixels[..., 1:].max(axis=-1))
     assert red[50:70, 70:90].sum() > 100  # the sphere, ~16 pixels wide, in the image's centre
+
+
+def test_a_release_acts_like_its_run_is_a_third_of_its_size_and_cannot_resume(
+    runs: dict[str, Path], tmp_path: Path
+) -> None:
+    released = tmp_path / "asap_s1"
+    assert play.main(["release", str(runs["asap"]), "--out", str(released)]) == 0
+    assert sorted(p.name for p in released.iterdir()) == ["config.json", "metrics.json", "model_1.pt"]
+    full, slim = (os.path.getsize(run / "model_1.pt") for run in (runs["asap"], released))
+    assert slim < 0.5 * full  # Adam's two moments per parameter were two thirds of it
+    np.testing.assert_array_equal(_first_actions(released, True), _first_actions(runs["asap"], True))
+    assert play.main([str(released), "--export"]) == 0
+
+    with pytest.raises(ValueError, match=r"model_1\.pt is a release \(no optimizer state\): .*cannot resume"):
+        train.main(["--resume", str(released), "--max-iterations", "3", "--device", "cpu"])
+    with pytest.raises(ValueError, match="is the run's own folder"):
+        play.main(["release", str(runs["ppo"]), "--out", str(runs["ppo"])])
+    shutil.copy(runs["ppo"] / "model_1.pt", released / "model_0.pt")
+    with pytest.raises(ValueError, match=r"already holds model_0\.pt"):
+        play.main(["release", str(runs["ppo"]) + "/model_1.pt", "--out", str(released)])

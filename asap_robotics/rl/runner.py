@@ -44,8 +44,11 @@ exploding state, contact-buffer overflows, ...): summed per iteration, never ave
 CURRICULUM_PREFIX = "Curriculum/"
 """The env's log entries of curriculum state (the mean terrain level): the newest value per iteration."""
 
-CHECKPOINT_KEYS = ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "iter")
-"""What every checkpoint of :meth:`Runner.save` holds (rsl-rl's PPO state plus the iteration)."""
+CHECKPOINT_KEYS = ("actor_state_dict", "critic_state_dict", "iter")
+"""What every checkpoint holds: the networks and the iteration. One of :meth:`Runner.save` also holds the
+optimizer's state (``TRAINING_STATE_KEY``), which a release (:func:`release_checkpoint`) leaves out."""
+TRAINING_STATE_KEY = "optimizer_state_dict"
+"""What resuming needs beyond the networks: the optimizer's moments, two thirds of a checkpoint."""
 
 
 class ProgressLogger(Logger):
@@ -286,6 +289,11 @@ class Runner(OnPolicyRunner):
         loaded = read_checkpoint(path, map_location or self.device)
         infos = loaded.get("infos") or {}
         check_compatible(infos, self.checkpoint_info(), path)
+        if is_release(loaded):  # plays and evaluates; train.py refuses to resume from it (resume_checkpoint)
+            load_cfg = {
+                **(load_cfg or {"actor": True, "critic": True, "iteration": True}),
+                "optimizer": False,
+            }
         try:
             load_iteration = self.alg.load(loaded, load_cfg, strict)
         except (RuntimeError, KeyError, ValueError) as error:  # state_dict keys or shapes that do not fit
@@ -409,6 +417,21 @@ def unloadable_message(path: str, reason: str) -> str:
     return f"checkpoint {path} could not be loaded ({reason}); {instead}"
 
 
+def is_release(checkpoint: dict) -> bool:
+    """Whether a read checkpoint is a release: the networks without the optimizer's state."""
+    return TRAINING_STATE_KEY not in checkpoint
+
+
+def release_checkpoint(source: str, target: str) -> None:
+    """Write checkpoint ``source`` to ``target`` (atomically) without the optimizer's state: a third of the
+    size, enough to play, evaluate, compare and export the policy, not to resume its training."""
+    loaded = read_checkpoint(source)
+    loaded.pop(TRAINING_STATE_KEY, None)
+    tmp = f"{target}.tmp"
+    torch.save(loaded, tmp)
+    os.replace(tmp, target)
+
+
 def read_checkpoint(path: str, map_location: str = "cpu") -> dict:
     """A checkpoint of :meth:`Runner.save`, read; a one-line ``ValueError`` (:func:`unloadable_message`)
     if the file does not read as one."""
@@ -430,6 +453,16 @@ def latest_checkpoint(path: str) -> str:
     raise FileNotFoundError(f"checkpoint {path} does not exist (give a model_*.pt file or a run folder)")
 
 
+def refuse_release(path: str, checkpoint: dict) -> dict:
+    """``checkpoint`` if training can resume from it; a one-line ``ValueError`` for a release."""
+    if is_release(checkpoint):
+        raise ValueError(
+            f"checkpoint {path} is a release (no optimizer state): it plays and evaluates but cannot resume "
+            "training; resume from the run's own checkpoints, or train anew"
+        )
+    return checkpoint
+
+
 def resume_checkpoint(path: str) -> tuple[str, dict, list[tuple[str, str]]]:
     """What ``--resume path`` continues from: ``(checkpoint, its contents, skipped)``.
 
@@ -439,12 +472,12 @@ def resume_checkpoint(path: str) -> tuple[str, dict, list[tuple[str, str]]]:
     """
     if not os.path.isdir(path):
         checkpoint = latest_checkpoint(path)
-        return checkpoint, read_checkpoint(checkpoint), []
+        return checkpoint, refuse_release(checkpoint, read_checkpoint(checkpoint)), []
     skipped: list[tuple[str, str]] = []
     for checkpoint in checkpoints_newest_first(path):
         loaded, reason = try_read_checkpoint(checkpoint)
         if loaded is not None:
-            return checkpoint, loaded, skipped
+            return checkpoint, refuse_release(checkpoint, loaded), skipped
         skipped.append((checkpoint, reason))
     if skipped:
         raise ValueError(f"no checkpoint in run folder {path} loads (the newest: {skipped[0][1]})")
