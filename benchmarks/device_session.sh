@@ -231,7 +231,13 @@ tasks_and_seeds() {
   # MPS=1 runs them under the CUDA multi-process service, so that the processes' kernels share the GPU
   # instead of taking turns (tiny reach kernels leave most of it idle otherwise); it is stopped at the end.
   start=$SECONDS
-  if [ -n "${MPS:-}" ]; then nvidia-cuda-mps-control -d && echo "MPS on"; fi
+  if [ -n "${MPS:-}" ]; then
+    if nvidia-cuda-mps-control -d && python -c "import torch; torch.ones(1, device='cuda').sum().item()"; then
+      echo "MPS on"
+    else
+      echo quit | nvidia-cuda-mps-control 2>/dev/null; MPS=; echo "MPS did not start: the runs take turns on the GPU"
+    fi
+  fi
   tasks $(($1 - 5)) > "$OUT/tasks.out" 2>&1 & tasks_pid=$!
   timeout 200 python -c "
 import torch, tasks
