@@ -236,6 +236,8 @@ tasks_and_seeds() {
       echo "MPS on"
     else
       echo quit | nvidia-cuda-mps-control 2>/dev/null; MPS=; echo "MPS did not start: the runs take turns on the GPU"
+      # fewer reach runs then, each trained further (REACH_ALGOS_WITHOUT_MPS, e.g. "ppo asap")
+      REACH_ALGOS=${REACH_ALGOS_WITHOUT_MPS:-${REACH_ALGOS:-}}
     fi
   fi
   tasks $(($1 - 5)) > "$OUT/tasks.out" 2>&1 & tasks_pid=$!
