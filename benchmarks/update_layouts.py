@@ -41,7 +41,11 @@ def main(argv: list[str] | None = None) -> int:
     cli.check_positive("--num-envs", args.num_envs)
     cli.check_positive("--repeats", args.repeats)
     device = resolve_device(args.device)
-    env = tasks.make_env(args.task, num_envs=args.num_envs, device=device)
+    # Only the update is timed: the env steps eagerly, so that no step graph or compiled step has to be
+    # built first (on a GPU that start-up would cost more than the timing itself).
+    env = tasks.make_env(
+        args.task, num_envs=args.num_envs, device=device, capture_step=False, compile_step=False
+    )
     update_ms: dict[str, float] = {}
     for layout in LAYOUTS:
         for algo in ("ppo", "asap"):
