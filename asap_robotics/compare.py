@@ -30,7 +30,6 @@ comes from its registry entry: extra table columns, the joint of the Δa plot, t
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 import textwrap
@@ -55,7 +54,7 @@ from asap_robotics.evaluate import (
     save_report,
     settings,
 )
-from asap_robotics.files import write_json
+from asap_robotics.files import read_json, write_json
 from asap_robotics.rl.config import ALGORITHM_LABELS, ALGORITHMS, PPOConfig
 from asap_robotics.rl.runner import latest_checkpoint
 
@@ -91,8 +90,7 @@ def trained_on(run: str) -> str | None:
     path = os.path.join(run, "metrics.json")
     if not os.path.isfile(path):
         return None
-    with open(path) as f:
-        metrics = json.load(f)
+    metrics = read_json(path)
     return metrics.get("device_name") or metrics.get("device")
 
 

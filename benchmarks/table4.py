@@ -20,6 +20,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 import tasks  # noqa: E402
+from asap_robotics.compare import trained_on  # noqa: E402
 
 
 def _cell(row: dict, key: str) -> str:
@@ -77,12 +78,8 @@ def _cards(task_dir: str, runs: list[dict]) -> str:
     ``metrics.json`` of the runs released in the task's folder."""
     names = {run["trained_on"] for run in runs if run.get("trained_on")}
     if not names and os.path.isdir(task_dir):
-        for entry in sorted(os.listdir(task_dir)):
-            path = os.path.join(task_dir, entry, "metrics.json")
-            if os.path.isfile(path):
-                with open(path) as f:
-                    metrics = json.load(f)
-                names.add(metrics.get("device_name") or metrics.get("device") or "—")
+        released = (trained_on(os.path.join(task_dir, entry)) for entry in sorted(os.listdir(task_dir)))
+        names = {name for name in released if name}
     return ", ".join(sorted(names)) or "—"
 
 

@@ -273,9 +273,7 @@ class Runner(OnPolicyRunner):
         saved = self.alg.save()
         saved["iter"] = self.iterations_done
         saved["infos"] = {**(infos or {}), "env": self.env.state_dict(), **self.checkpoint_info()}
-        tmp = f"{path}.tmp"
-        torch.save(saved, tmp)
-        os.replace(tmp, path)
+        save_checkpoint(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)
 
     def load(
@@ -427,9 +425,14 @@ def release_checkpoint(source: str, target: str) -> None:
     size, enough to play, evaluate, compare and export the policy, not to resume its training."""
     loaded = read_checkpoint(source)
     loaded.pop(TRAINING_STATE_KEY, None)
-    tmp = f"{target}.tmp"
-    torch.save(loaded, tmp)
-    os.replace(tmp, target)
+    save_checkpoint(loaded, target)
+
+
+def save_checkpoint(checkpoint: dict, path: str) -> None:
+    """``torch.save`` through a temporary file and a rename: a reader never finds half a checkpoint."""
+    tmp = f"{path}.tmp"
+    torch.save(checkpoint, tmp)
+    os.replace(tmp, path)
 
 
 def read_checkpoint(path: str, map_location: str = "cpu") -> dict:
