@@ -14,7 +14,8 @@ comes from its registry entry: extra table columns, the joint of the Δa plot, t
 
 - ``table.md`` / ``table.csv``: per method, re and sm with sampled actions and with the mean action, and
   the task's extra columns (reach: end-effector error), each as mean (std) over runs of the runs' means
-  over their episodes (sample std, ddof 1); the mean (std) pooled over all episodes, as the paper's
+  over their episodes (sample std, ddof 1), and where the task has a terrain curriculum the level its
+  training envs had reached (from the checkpoint); the mean (std) pooled over all episodes, as the paper's
   reference evaluation computes it; the paper's Table 4 numbers beside them and the PPO → ASAP change;
 - ``delta_a_joint<k>.png``: |a_{t+1} − a_t| of action dim k against the step (the paper's Fig. 3: PPO
   and ASAP where both are there, else every method; ``delta_a_joint<k>_all.png`` has every method when
@@ -34,7 +35,7 @@ import math
 import os
 import textwrap
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -50,6 +51,7 @@ from asap_robotics.evaluate import (
     load_report,
     matches,
     mean_std,
+    read_checkpoint,
     read_run_config,
     save_report,
     settings,
@@ -78,6 +80,22 @@ class RunResult:
     report: dict[str, Any]
     actions: list[np.ndarray]
     """Per episode, the (T, num_actions) actions, padding removed."""
+    training: dict[str, float] = field(default_factory=dict)
+    """Figures of the run's training envs at the checkpoint (:func:`training_figures`)."""
+
+
+TRAINING_FIGURES = {"terrain_level": "terrain level (training)"}
+"""Per-run figures of where training had got to, not of the evaluation episodes: key -> table header. The
+evaluation starts every run on a fresh env's terrain levels, so the level a run's curriculum reached is
+read from its checkpoint."""
+
+
+def training_figures(checkpoint: str) -> dict[str, float]:
+    """The mean terrain level of the training envs saved in ``checkpoint`` (Isaac Lab's logged curriculum
+    value; levels 0 to the terrain's rows − 1), where the task has a terrain curriculum."""
+    env_state = (read_checkpoint(checkpoint).get("infos") or {}).get("env") or {}
+    levels = env_state.get("terrain_levels")
+    return {} if levels is None else {"terrain_level": float(np.asarray(levels, dtype=np.float64).mean())}
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -232,7 +250,8 @@ def evaluate_run(
         f"({report['actions']})  re {summary['re']['mean']:.3f}  sm {summary['sm']['mean']:.3f}"
     )
     actions = [a[:length] for a, length in zip(arrays["actions"], arrays["lengths"], strict=True)]
-    return RunResult(run, method, config.get("seed"), checkpoint, iterations, path, report, actions)
+    training = training_figures(checkpoint)
+    return RunResult(run, method, config.get("seed"), checkpoint, iterations, path, report, actions, training)
 
 
 def group_by_method(results: list[RunResult]) -> dict[str, list[RunResult]]:
@@ -420,13 +439,17 @@ def table_rows(groups_by_mode: dict[str, dict[str, list[RunResult]]], task: str)
     (``<figure>_mean``, ``<figure>_std``) and pooled over episodes (``<figure>_pooled_mean``, ...).
 
     Figures: ``re``, ``sm`` and the task's extra columns with sampled actions, ``re_det`` and ``sm_det``
-    with the mean action; the paper's ``paper_re`` and ``paper_sm`` where its Table 4 has the method.
+    with the mean action; the paper's ``paper_re`` and ``paper_sm`` where its Table 4 has the method; then
+    the :data:`TRAINING_FIGURES` that any run has (mean and std over runs; NaN for a method without).
     """
     spec = tasks.get(task)
     figures = [("re", "re", 1.0), ("sm", "sm", 1.0)] + [
         (c.key, c.metric, c.scale) for c in spec.report_columns
     ]
     sampled, deterministic = groups_by_mode["sampled"], groups_by_mode["deterministic"]
+    training = [
+        key for key in TRAINING_FIGURES if any(key in r.training for runs in sampled.values() for r in runs)
+    ]
     rows = []
     for method, runs in sampled.items():
         row: dict[str, Any] = {
@@ -444,6 +467,9 @@ def table_rows(groups_by_mode: dict[str, dict[str, list[RunResult]]], task: str)
                 row[f"{key}{suffix}_pooled_std"] = over_episodes["std"]
         paper = spec.paper_results.get(method)
         row["paper_re"], row["paper_sm"] = paper if paper else (math.nan, math.nan)
+        for key in training:
+            over_runs = mean_std([r.training.get(key, math.nan) for r in runs], ddof=1)
+            row[f"{key}_mean"], row[f"{key}_std"] = over_runs["mean"], over_runs["std"]
         rows.append(row)
     return rows
 
@@ -474,12 +500,14 @@ def _percent(value: float) -> str:
 def format_table(rows: list[dict[str, Any]], task: str) -> str:
     """The markdown table of ``table.md``: mean (std) over runs, the paper's numbers, the change row."""
     extra = [(c.header, c.key, 2) for c in tasks.get(task).report_columns]
+    training = [(header, key, 2) for key, header in TRAINING_FIGURES.items() if f"{key}_mean" in rows[0]]
     columns = [
         ("re", "re", 3),
         ("sm", "sm", 3),
         ("re, mean action", "re_det", 3),
         ("sm, mean action", "sm_det", 3),
         *extra,
+        *training,
     ]
     header = ["method", "runs", *(h for h, _, _ in columns), "paper re", "paper sm"]
     lines = ["| " + " | ".join(header) + " |", "|---|" + "---:|" * (len(header) - 1)]
@@ -513,11 +541,17 @@ def table_text(rows: list[dict[str, Any]], task: str, protocol: str) -> str:
         if spec.paper_results
         else " The paper reports no numbers for this task."
     )
+    training = (
+        " Terrain level (training): the mean level (0 easiest) of the run's training envs at the checkpoint, "
+        "where its curriculum had taken them; the evaluation starts on a fresh env's levels."
+        if "terrain_level_mean" in rows[0]
+        else ""
+    )
     return (
         f"{format_table(rows, task)}\n\n"
         f"{protocol}. re and sm: sampled actions, the paper's protocol; \"mean action\": the policy's mean. "
         "Each cell is the mean over runs (one seed each) of the run's mean over its episodes, with the "
-        f"sample std (ddof 1) over runs in parentheses.{paper} The last row is the change from "
+        f"sample std (ddof 1) over runs in parentheses.{training}{paper} The last row is the change from "
         f"{label(BASELINE)} to {label(METHOD)} in % of {label(BASELINE)}'s value (sm: negative is "
         "smoother).\n\n"
         "Pooled over all episodes of all runs of a method (as the paper's reference evaluation computes it: "

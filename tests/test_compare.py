@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import tasks
-from asap_robotics.compare import RunResult, format_table, table_rows, table_text
+from asap_robotics.compare import RunResult, format_table, table_rows, table_text, training_figures
 
 
 def run_result(method: str, seed: int, episodes: list[tuple[float, float]]) -> RunResult:
@@ -73,6 +73,39 @@ def test_table_without_the_baseline_has_no_change_row(bare_task: str) -> None:
     table = format_table(rows, bare_task)
     assert "→" not in table
     assert "| L2C2 | 1 | 2.000 | 0.300 |" in table  # one run: no std over runs
+
+
+def test_the_terrain_level_a_run_trained_to_is_a_column_read_from_its_checkpoint(
+    bare_task: str, tmp_path
+) -> None:
+    import torch
+
+    levels = {42: torch.tensor([0, 9, 5, 2]), 43: torch.tensor([3, 3, 4, 6])}  # each a mean of 4.0
+    sampled: dict[str, list[RunResult]] = {"ppo": [], "asap": []}
+    for method in sampled:
+        for seed, level in levels.items():
+            checkpoint = tmp_path / f"{method}_{seed}.pt"
+            shift = 1 if method == "asap" else 0
+            infos = {"env": {"common_step_counter": 7, "terrain_levels": level + shift}}
+            torch.save({"actor_state_dict": {}, "iter": 9, "infos": infos}, checkpoint)
+            result = run_result(method, seed, [(1.0, 0.5)])
+            sampled[method].append(dataclasses.replace(result, training=training_figures(str(checkpoint))))
+    assert sampled["ppo"][1].training == {"terrain_level": pytest.approx(4.0)}
+    rows = table_rows({"sampled": sampled, "deterministic": sampled}, bare_task)
+    assert rows[0]["terrain_level_mean"] == pytest.approx(4.0)
+    assert rows[1]["terrain_level_mean"] == pytest.approx(5.0) and rows[1]["terrain_level_std"] == 0.0
+    table = format_table(rows, bare_task)
+    assert table.splitlines()[0].endswith("| terrain level (training) | paper re | paper sm |")
+    assert "| PPO → ASAP | | +0.0 % | +0.0 % | +0.0 % | +0.0 % | +25.0 % | — | — |" in table
+    assert "where its curriculum had taken them" in table_text(rows, bare_task, "anymal_rough")
+
+    # A checkpoint of a task without a terrain curriculum has no such figure, and its table no column.
+    torch.save({"iter": 9, "infos": {"env": {"common_step_counter": 7}}}, tmp_path / "reach.pt")
+    assert training_figures(str(tmp_path / "reach.pt")) == {}
+    plain = {"ppo": [run_result("ppo", 42, [(1.0, 0.5)])]}
+    assert "terrain" not in format_table(
+        table_rows({"sampled": plain, "deterministic": plain}, bare_task), bare_task
+    )
 
 
 def test_table4_puts_each_compared_task_beside_the_paper(tmp_path) -> None:
