@@ -246,8 +246,8 @@ def with_recorder(runner: OnPolicyRunner, recorder: Any) -> CapturedUpdate:
 
 def test_steps_warm_up_then_record_once_then_replay() -> None:
     """Small agent: 2 epochs × 2 mini-batches per update, 3 warm-up steps. Every mini-batch's step runs
-    exactly once (the update equals the eager one twice in a row); changed constants, storage addresses or
-    a loaded checkpoint record again."""
+    exactly once (the update equals the eager one twice in a row); changed constants or a loaded checkpoint
+    record again."""
     eager, captured = captured_and_eager("asap")
     recorder = PassThroughRecorder()
     bookkeeping = with_recorder(captured, recorder)
@@ -265,17 +265,15 @@ def test_steps_warm_up_then_record_once_then_replay() -> None:
     collect(captured, 8)
     captured.alg.update()
     assert recorder.recordings == 3
-    captured.alg.storage.values = captured.alg.storage.values.clone()  # the graph read the old memory
+    # The graph reads the packed copy of the rollout, not the storage: new storage memory records nothing.
+    captured.alg.storage.values = captured.alg.storage.values.clone()
     collect(captured, 8)
     captured.alg.update()
-    assert recorder.recordings == 4
-    collect(captured, 8)
-    captured.alg.update()
-    assert recorder.recordings == 4 and bookkeeping.recordings == 4
+    assert recorder.recordings == 3 and bookkeeping.recordings == 3
     captured.alg.load(captured.alg.save(), None, strict=True)  # replaces the optimizer's state tensors
     collect(captured, 8)
     captured.alg.update()
-    assert recorder.recordings == 5
+    assert recorder.recordings == 4
 
 
 class FailingRecorder(PassThroughRecorder):

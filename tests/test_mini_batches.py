@@ -4,11 +4,14 @@ losses and gradients of a separate forward over the stored neighbours, with fewe
 
 from __future__ import annotations
 
+from collections import Counter
+
 import pytest
 import torch
 from test_asap import CountingEnv, collect, make_runner
+from torch.utils._python_dispatch import TorchDispatchMode
 
-from asap_robotics.rl.mini_batches import flat_sources, gather, mini_batch_rows
+from asap_robotics.rl.mini_batches import PackedRollout, mini_batch_rows
 
 
 def test_trajectory_mini_batches_hold_whole_rollouts_of_disjoint_envs() -> None:
@@ -45,6 +48,68 @@ def test_too_few_envs_for_trajectory_mini_batches_is_one_line() -> None:
         make_runner("ppo", mini_batch_layout="episodes")
 
 
+class CountedOps(TorchDispatchMode):
+    """Counts the aten ops run inside it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.counts: Counter[str] = Counter()
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.counts[str(func)] += 1
+        return func(*args, **(kwargs or {}))
+
+
+def test_a_packed_mini_batch_is_the_storage_indexed_field_by_field() -> None:
+    """The packed rollout's one gather returns what rsl-rl's mini-batch generator indexes per field: the
+    same values, shapes and dtypes (bool validity flags restored), a field float32 cannot hold exactly
+    gathered on its own; it is one tensor, kept across updates of the same layout."""
+    runner = make_runner("asap", CountingEnv(num_envs=6, max_episode_length=5))
+    collect(runner, runner.cfg["num_steps_per_env"])
+    storage = runner.alg.storage
+    steps, envs = storage.num_transitions_per_env, storage.num_envs
+    storage.observations["step_count"] = (
+        torch.arange(steps * envs, dtype=torch.int64).view(steps, envs) * 999_999
+    )
+    packed = PackedRollout()
+    packed.pack(storage)
+    assert list(packed.loose) == ["observations/step_count"]
+    rows = torch.tensor([0, 7, 7, 13, steps * envs - 1])
+    batch = packed.gather(rows)
+
+    flat = storage.observations.flatten(0, 1)
+    assert set(batch.observations.keys()) == set(flat.keys()) and batch.observations.batch_size == (5,)
+    for key, value in flat.items():
+        expected = value[rows]
+        assert batch.observations[key].dtype == expected.dtype, key
+        assert torch.equal(batch.observations[key], expected), key
+    assert batch.observations["valid@t-1"].dtype == torch.bool
+    expected_fields = {
+        "actions": storage.actions,
+        "values": storage.values,
+        "advantages": storage.advantages,
+        "returns": storage.returns,
+        "old_actions_log_prob": storage.actions_log_prob,
+    }
+    for name, field in expected_fields.items():
+        assert torch.equal(getattr(batch, name), field.flatten(0, 1)[rows]), name
+    assert len(batch.old_distribution_params) == len(storage.distribution_params) == 2
+    for gathered, param in zip(batch.old_distribution_params, storage.distribution_params, strict=True):
+        assert torch.equal(gathered, param.flatten(0, 1)[rows])
+
+    signature, tensor = packed.signature, packed.packed
+    storage.advantages = storage.advantages + 1.0  # rsl-rl's compute_returns rebinds them every update
+    packed.pack(storage)
+    assert packed.packed is tensor and packed.signature == signature
+    assert torch.equal(packed.gather(rows).advantages, storage.advantages.flatten(0, 1)[rows])
+
+    del storage.observations["step_count"]  # without it, a mini-batch is one gather, for all its fields
+    packed.pack(storage)
+    with CountedOps() as ops:
+        packed.gather(rows)
+    assert ops.counts["aten.index.Tensor"] == 1, ops.counts
+
+
 def actor_rows_and_gradients(runner, batch) -> tuple[dict[str, float], dict[str, torch.Tensor], int]:
     """The mini-batch's logged losses, the actor's gradients of its loss, and the rows of its actor pass."""
     alg = runner.alg
@@ -77,7 +142,9 @@ def test_trajectory_rows_give_the_losses_of_the_stored_neighbours(algo: str) -> 
     storage = runner.alg.storage
     torch.manual_seed(0)
     rows = mini_batch_rows("trajectories", steps, storage.num_envs, runner.alg.num_mini_batches, "cpu")
-    batch = gather(flat_sources(storage), storage.advantages.flatten(0, 1), rows[0])
+    packed = PackedRollout()
+    packed.pack(storage)
+    batch = packed.gather(rows[0])
     assert bool(batch.observations["valid@t-2"].any()) and not bool(batch.observations["valid@t-1"].all())
 
     torch.manual_seed(1)  # CAPS draws its perturbation

@@ -8,12 +8,11 @@ memory only: the gather of the mini-batch, the actor (s_t and the neighbouring s
 predictor-head forward, every loss, backward, the two gradient clippings, the optimizer step and the
 adaptive learning rate.
 
-- The mini-batch is gathered inside the step from the rollout storage through a static index buffer,
-  into which each mini-batch's rows are copied: drawn on the device once per update and shared by the
-  epochs (:meth:`SmoothPPO.draw_mini_batch_rows`; in the ``"transitions"`` layout
-  rsl-rl's own ``randperm``, so the order is rsl-rl's). The advantages are copied
-  once per update into a static buffer (rsl-rl's ``compute_returns`` rebinds them); every other field is
-  read where the storage keeps it.
+- The mini-batch is gathered inside the step through a static index buffer, into which each mini-batch's
+  rows are copied: drawn on the device once per update and shared by the epochs
+  (:meth:`SmoothPPO.draw_mini_batch_rows`; in the ``"transitions"`` layout rsl-rl's own ``randperm``, so
+  the order is rsl-rl's). It reads the algorithm's :class:`~asap_robotics.rl.mini_batches.PackedRollout`,
+  into which the rollout is copied once per update, outside the graph: one gather for every field.
 - The learning rate is a device tensor. rsl-rl's rule (÷1.5 when the KL is above 2·kl*, ×1.5 when it is
   below kl*/2 and above 0, clamped to [1e-5, 1e-2]) runs as ``torch.where`` in float64, which is what
   Python's floats compute (:func:`adapted_learning_rate`). The optimizer (Adam or AdamW, rsl-rl's
@@ -48,8 +47,6 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import torch
 from rsl_rl.storage import RolloutStorage
-
-from asap_robotics.rl.mini_batches import flat_sources, gather
 
 if TYPE_CHECKING:
     from asap_robotics.rl.smooth_ppo import SmoothPPO
@@ -256,9 +253,7 @@ class CapturedUpdate:
         self._replay: Callable[[], None] | None = None
         self._eager_steps_before_recording = warmup_steps
         self._frozen: tuple[Any, ...] | None = None
-        self._sources: dict[str, Any] = {}
         self._index = torch.empty(0, dtype=torch.long, device=device)
-        self._advantages = torch.empty(0, device=device)
         self._sums: torch.Tensor | None = None
 
     @property
@@ -360,27 +355,15 @@ class CapturedUpdate:
         replay()  # recording ran nothing: this is the mini-batch's step
 
     def _bind(self, storage: RolloutStorage, mini_batch_size: int) -> None:
-        """Point the step at this update's rollout; drop the graph when anything it holds has changed."""
-        sources = flat_sources(storage)
-        advantages = storage.advantages.flatten(0, 1)
-        read_in_place = [
-            *sources["observations"].values(),
-            sources["actions"],
-            sources["values"],
-            sources["returns"],
-            sources["old_actions_log_prob"],
-            *sources["old_distribution_params"],
-        ]
-        addresses = tuple(tensor.data_ptr() for tensor in read_in_place)
-        frozen = (frozen_values(self.alg), addresses, mini_batch_size, tuple(advantages.shape))
+        """Pack this update's rollout; drop the graph when anything it holds has changed."""
+        rollout = self.alg.rollout
+        rollout.pack(storage)
+        frozen = (frozen_values(self.alg), rollout.signature, mini_batch_size)
         if frozen != self._frozen:
             self._frozen = frozen
             self.forget()
-            self._index = torch.empty(mini_batch_size, dtype=torch.long, device=advantages.device)
-            self._advantages = torch.empty_like(advantages)
-        self._sources = sources
-        self._advantages.copy_(advantages)
+            self._index = torch.empty(mini_batch_size, dtype=torch.long, device=rollout.packed.device)
 
     def _gather(self) -> RolloutStorage.Batch:
         """The mini-batch at the index buffer, the fields of rsl-rl's ``mini_batch_generator``."""
-        return gather(self._sources, self._advantages, self._index)
+        return self.alg.rollout.gather(self._index)

@@ -1,8 +1,9 @@
 """How one PPO update splits its rollout into mini-batches: shuffled transitions, or whole env trajectories.
 
-The rollout storage holds ``num_steps`` × ``num_envs`` transitions; :func:`flat_sources` views them as
-``num_steps·num_envs`` rows, row ``t·num_envs + e`` being env ``e`` at step ``t``, and a mini-batch is the
-rows an index tensor selects (:func:`gather`). Two layouts (``SmoothPPO(mini_batch_layout=...)``):
+The rollout storage holds ``num_steps`` × ``num_envs`` transitions; :class:`PackedRollout` copies them, once
+per update, into ``num_steps·num_envs`` rows of one tensor, row ``t·num_envs + e`` being env ``e`` at step
+``t``, and a mini-batch is the rows an index tensor selects (:meth:`PackedRollout.gather`). Two layouts
+(``SmoothPPO(mini_batch_layout=...)``):
 
 - ``"transitions"`` (rsl-rl's ``mini_batch_generator``): one permutation of all rows per update, each
   mini-batch a slice of it, every epoch walking the same slices. The draw is rsl-rl's own ``randperm``,
@@ -21,10 +22,13 @@ holds whole, correlated rollouts of fewer envs (rsl-rl's recurrent generator bat
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
 import torch
 from rsl_rl.storage import RolloutStorage
+from tensordict import TensorDict
 
 MiniBatchLayout = Literal["transitions", "trajectories"]
 
@@ -71,28 +75,116 @@ def envs_per_trajectory_mini_batch(num_envs: int, num_mini_batches: int) -> int:
     return num_envs // num_mini_batches
 
 
-def flat_sources(storage: RolloutStorage) -> dict[str, Any]:
-    """The storage's fields a mini-batch reads, as (num_steps·num_envs, ...) views, keyed by the fields of
-    ``RolloutStorage.Batch`` (the advantages apart: rsl-rl's ``compute_returns`` rebinds them)."""
-    return {
-        "observations": storage.observations.flatten(0, 1),
-        "actions": storage.actions.flatten(0, 1),
-        "values": storage.values.flatten(0, 1),
-        "returns": storage.returns.flatten(0, 1),
-        "old_actions_log_prob": storage.actions_log_prob.flatten(0, 1),
-        "old_distribution_params": tuple(p.flatten(0, 1) for p in storage.distribution_params),  # type: ignore[union-attr]
-    }
+PACKED_DTYPES = (torch.float32, torch.bool)
+"""Field dtypes that float32 holds exactly, so that they share the packed rollout's one tensor."""
 
 
-def gather(sources: dict[str, Any], advantages: torch.Tensor, rows: torch.Tensor) -> RolloutStorage.Batch:
-    """The mini-batch at ``rows`` of :func:`flat_sources` and the flat ``advantages``: the fields of rsl-rl's
-    ``mini_batch_generator``."""
-    return RolloutStorage.Batch(
-        observations=sources["observations"][rows],
-        actions=sources["actions"][rows],
-        values=sources["values"][rows],
-        advantages=advantages[rows],
-        returns=sources["returns"][rows],
-        old_actions_log_prob=sources["old_actions_log_prob"][rows],
-        old_distribution_params=tuple(p[rows] for p in sources["old_distribution_params"]),
-    )
+@dataclass(frozen=True)
+class Column:
+    """Where one field of the rollout sits in :class:`PackedRollout`'s tensor."""
+
+    field: str
+    """``RolloutStorage.Batch`` field, or ``observations/<key>``, or ``old_distribution_params/<i>``."""
+    start: int
+    """First column."""
+    shape: tuple[int, ...]
+    """Per-transition shape (``()`` for one number per transition)."""
+    dtype: torch.dtype
+    """The field's own dtype, restored after the gather."""
+
+    @property
+    def width(self) -> int:
+        return math.prod(self.shape)
+
+
+def rollout_fields(storage: RolloutStorage) -> dict[str, torch.Tensor]:
+    """Every per-transition field a mini-batch reads, as a (num_steps·num_envs, ...) view; row
+    ``t·num_envs + e`` is env ``e`` at step ``t``. The advantages are read here, per update: rsl-rl's
+    ``compute_returns`` rebinds them."""
+    fields = {f"observations/{key}": value.flatten(0, 1) for key, value in storage.observations.items()}
+    fields["actions"] = storage.actions.flatten(0, 1)
+    fields["values"] = storage.values.flatten(0, 1)
+    fields["advantages"] = storage.advantages.flatten(0, 1)
+    fields["returns"] = storage.returns.flatten(0, 1)
+    fields["old_actions_log_prob"] = storage.actions_log_prob.flatten(0, 1)
+    for i, param in enumerate(storage.distribution_params):  # type: ignore[arg-type]
+        fields[f"old_distribution_params/{i}"] = param.flatten(0, 1)
+    return fields
+
+
+class PackedRollout:
+    """One update's rollout with every field side by side in one (rows, width) float32 tensor, so that a
+    mini-batch is one gather of whole rows instead of one gather per field: on a GPU each field's gather
+    is a kernel of its own, and reach's 13 of them were a sixth of its captured mini-batch step (H100
+    profile). Fields of a dtype float32 cannot hold exactly are gathered on their own.
+
+    :meth:`pack` copies the storage in, once per update; :meth:`gather` returns the mini-batch at some rows
+    as rsl-rl's ``RolloutStorage.Batch``, each field a view of the gathered rows in its own dtype and shape.
+    The tensor is kept while the rollout's layout stays, so a recorded step that gathers from it stays
+    valid (:attr:`signature`).
+    """
+
+    def __init__(self) -> None:
+        self.packed = torch.empty(0)
+        """(rows, width) float32: the packed fields."""
+        self.columns: tuple[Column, ...] = ()
+        self.loose: dict[str, torch.Tensor] = {}
+        """The fields gathered on their own, as the storage's flat views."""
+        self.batch_size: tuple[int, ...] = ()
+        """The observations' TensorDict batch size per row (``()``)."""
+
+    @property
+    def signature(self) -> tuple[Any, ...]:
+        """What a step recorded on :meth:`gather` holds: the packed tensor and the loose fields' addresses and
+        the columns."""
+        loose = tuple((name, t.data_ptr(), tuple(t.shape)) for name, t in self.loose.items())
+        return (self.packed.data_ptr(), tuple(self.packed.shape), self.columns, loose)
+
+    def pack(self, storage: RolloutStorage) -> None:
+        """Copy this update's rollout in (after ``compute_returns``)."""
+        fields = rollout_fields(storage)
+        columns, start = [], 0
+        for name, value in fields.items():
+            if value.dtype in PACKED_DTYPES:
+                columns.append(Column(name, start, tuple(value.shape[1:]), value.dtype))
+                start += columns[-1].width
+        rows = next(iter(fields.values())).shape[0]
+        if tuple(columns) != self.columns or self.packed.shape != (rows, start):
+            self.columns = tuple(columns)
+            self.packed = torch.empty(rows, start, dtype=torch.float32, device=storage.device)
+        for column in self.columns:
+            self.packed[:, column.start : column.start + column.width].copy_(
+                fields[column.field].reshape(rows, -1)
+            )
+        self.loose = {name: value for name, value in fields.items() if value.dtype not in PACKED_DTYPES}
+
+    def gather(self, rows: torch.Tensor) -> RolloutStorage.Batch:
+        """The mini-batch at ``rows`` (row numbers of :func:`rollout_fields`): the fields of rsl-rl's
+        ``mini_batch_generator``."""
+        gathered = self.packed[rows]
+        fields = {name: value[rows] for name, value in self.loose.items()}
+        for column in self.columns:
+            if column.shape:
+                value = gathered[:, column.start : column.start + column.width].unflatten(1, column.shape)
+            else:
+                value = gathered[:, column.start]
+            fields[column.field] = value != 0 if column.dtype == torch.bool else value
+        observations = TensorDict(
+            {name.split("/", 1)[1]: v for name, v in fields.items() if name.startswith("observations/")},
+            batch_size=[rows.shape[0]],
+            device=self.packed.device,
+        )
+        params = [fields[f"old_distribution_params/{i}"] for i in range(self._num_distribution_params())]
+        return RolloutStorage.Batch(
+            observations=observations,
+            actions=fields["actions"],
+            values=fields["values"],
+            advantages=fields["advantages"],
+            returns=fields["returns"],
+            old_actions_log_prob=fields["old_actions_log_prob"],
+            old_distribution_params=tuple(params),
+        )
+
+    def _num_distribution_params(self) -> int:
+        names = [c.field for c in self.columns] + list(self.loose)
+        return sum(name.startswith("old_distribution_params/") for name in names)

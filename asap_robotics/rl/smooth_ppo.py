@@ -51,13 +51,7 @@ from torch import nn
 
 from asap_robotics.rl.captured_update import CapturedUpdate, CudaGraphRecorder, portable_optimizer_state
 from asap_robotics.rl.graphed import Capture, GraphedLoss
-from asap_robotics.rl.mini_batches import (
-    MiniBatchLayout,
-    check_layout,
-    flat_sources,
-    gather,
-    mini_batch_rows,
-)
+from asap_robotics.rl.mini_batches import MiniBatchLayout, PackedRollout, check_layout, mini_batch_rows
 from asap_robotics.rl.models import PredictorMLPModel
 
 P = ParamSpec("P")
@@ -226,6 +220,8 @@ class SmoothPPO(PPO):
     ) -> None:
         name = type(self).__name__
         self.mini_batch_layout: MiniBatchLayout = check_layout(mini_batch_layout)
+        self.rollout = PackedRollout()
+        """This update's rollout, packed for one gather per mini-batch (both update paths read it)."""
         _refuse_extensions(name, rnd_cfg, symmetry_cfg)
         if actor.is_recurrent or critic.is_recurrent:
             raise ValueError(f"{name} does not support recurrent actor or critic models")
@@ -510,10 +506,10 @@ class SmoothPPO(PPO):
         """The eager loop's mini-batches of every epoch (those of rsl-rl's generator in the ``"transitions"``
         layout, whole env rollouts in the ``"trajectories"`` layout; :mod:`asap_robotics.rl.mini_batches`)."""
         rows = self.draw_mini_batch_rows()
-        sources, advantages = flat_sources(self.storage), self.storage.advantages.flatten(0, 1)
+        self.rollout.pack(self.storage)
         for _ in range(self.num_learning_epochs):
             for mini_batch in rows:
-                yield gather(sources, advantages, mini_batch)
+                yield self.rollout.gather(mini_batch)
 
     def mini_batch_loss(self, batch: RolloutStorage.Batch) -> MiniBatchLoss:
         """PPO's loss on one mini-batch plus the method's smoothness terms, and the KL of the s_t rows for
