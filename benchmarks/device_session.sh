@@ -155,7 +155,10 @@ print('$task: step graph ok')" > "/tmp/task_runs/$task.smoke" 2>&1 &
   budget=$(($1 - (SECONDS - start)))
   for task in ${TASKS:-lift repose anymal_rough}; do
     tail -n 1 "/tmp/task_runs/$task.smoke" | cut -c1-300
-    flags=${TRAIN_FLAGS:-}
+    # The captured update is numerically the eager one (checked on the card by the bench) and faster (repose
+    # ASAP: 200 -> 172 ms per update on an H100); a resumed run keeps its own setting unless told, and
+    # repose's seed-42 runs began without it.
+    flags="--capture-update ${TRAIN_FLAGS:-}"
     grep -q "as a CUDA graph failed" "/tmp/task_runs/$task.smoke" && flags="$flags --no-step-graph"
     extra=; [ -n "${flags// /}" ] && extra="-- $flags"
     archive=; [ -f "runs/device/$task.tar.gz" ] && archive="--archive-in runs/device/$task.tar.gz"
