@@ -51,14 +51,13 @@ from asap_robotics.evaluate import (
     load_report,
     matches,
     mean_std,
-    read_checkpoint,
     read_run_config,
     save_report,
     settings,
 )
 from asap_robotics.files import read_json, write_json
 from asap_robotics.rl.config import ALGORITHM_LABELS, ALGORITHMS, PPOConfig
-from asap_robotics.rl.runner import latest_checkpoint
+from asap_robotics.rl.runner import latest_checkpoint, read_checkpoint
 
 MODES = ("sampled", "deterministic")
 """The two evaluations of every checkpoint: sampled actions (the paper's) and the policy's mean action."""

@@ -386,21 +386,13 @@ def default_report_path(checkpoint: str, deterministic: bool, observation_noise:
     return os.path.join(os.path.dirname(os.path.abspath(checkpoint)), "eval", f"{stem}_{mode}{noise}.json")
 
 
-def read_checkpoint(checkpoint: str) -> dict[str, Any]:
-    """The contents of ``checkpoint``, on the CPU; a one-line error when it cannot be read."""
+def checkpoint_iterations(checkpoint: str) -> int:
+    """Training iterations completed when ``checkpoint`` was written (its ``iter``); one-line errors."""
     try:
         loaded = torch.load(checkpoint, map_location="cpu", weights_only=False)
     except UNREADABLE_CHECKPOINT as error:
         raise unreadable(checkpoint, error) from None
-    if not isinstance(loaded, dict):
-        raise ValueError(f"checkpoint {checkpoint} holds no dict; was it written by train.py?")
-    return loaded
-
-
-def checkpoint_iterations(checkpoint: str) -> int:
-    """Training iterations completed when ``checkpoint`` was written (its ``iter``); one-line errors."""
-    loaded = read_checkpoint(checkpoint)
-    if "iter" not in loaded:
+    if not isinstance(loaded, dict) or "iter" not in loaded:
         raise ValueError(
             f"checkpoint {checkpoint} has no iteration count ('iter'); was it written by train.py?"
         )

@@ -160,7 +160,7 @@ print('$task: step graph ok')" > "/tmp/task_runs/$task.smoke" 2>&1 &
     # repose's seed-42 runs began without it.
     flags="--capture-update ${TRAIN_FLAGS:-}"
     grep -q "as a CUDA graph failed" "/tmp/task_runs/$task.smoke" && flags="$flags --no-step-graph"
-    extra=; [ -n "${flags// /}" ] && extra="-- $flags"
+    extra="-- $flags"
     archive=; [ -f "runs/device/$task.tar.gz" ] && archive="--archive-in runs/device/$task.tar.gz"
     iterations=; for item in ${TASK_ITERATIONS:-}; do
       [ "${item%%:*}" = "$task" ] && iterations="--max-iterations ${item##*:}"

@@ -87,7 +87,9 @@ def test_the_terrain_level_a_run_trained_to_is_a_column_read_from_its_checkpoint
             checkpoint = tmp_path / f"{method}_{seed}.pt"
             shift = 1 if method == "asap" else 0
             infos = {"env": {"common_step_counter": 7, "terrain_levels": level + shift}}
-            torch.save({"actor_state_dict": {}, "iter": 9, "infos": infos}, checkpoint)
+            torch.save(
+                {"actor_state_dict": {}, "critic_state_dict": {}, "iter": 9, "infos": infos}, checkpoint
+            )
             result = run_result(method, seed, [(1.0, 0.5)])
             sampled[method].append(dataclasses.replace(result, training=training_figures(str(checkpoint))))
     assert sampled["ppo"][1].training == {"terrain_level": pytest.approx(4.0)}
@@ -100,7 +102,8 @@ def test_the_terrain_level_a_run_trained_to_is_a_column_read_from_its_checkpoint
     assert "where its curriculum had taken them" in table_text(rows, bare_task, "anymal_rough")
 
     # A checkpoint of a task without a terrain curriculum has no such figure, and its table no column.
-    torch.save({"iter": 9, "infos": {"env": {"common_step_counter": 7}}}, tmp_path / "reach.pt")
+    plain_checkpoint = {"actor_state_dict": {}, "critic_state_dict": {}, "iter": 9}
+    torch.save({**plain_checkpoint, "infos": {"env": {"common_step_counter": 7}}}, tmp_path / "reach.pt")
     assert training_figures(str(tmp_path / "reach.pt")) == {}
     plain = {"ppo": [run_result("ppo", 42, [(1.0, 0.5)])]}
     assert "terrain" not in format_table(
