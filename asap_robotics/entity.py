@@ -73,7 +73,8 @@ class Entity:
         )
 
         self.root_body_id = sim.body_id(cfg.root_body) if cfg.root_body else 0
-        self.free_qpos_adr = self.free_dof_adr = None
+        self.free_qpos_adr: int | None = None
+        self.free_dof_adr: int | None = None
         if cfg.free_joint is not None:
             jid = sim.joint_id(cfg.free_joint)
             if m.jnt_type[jid] != mujoco.mjtJoint.mjJNT_FREE:
@@ -115,14 +116,28 @@ class Entity:
         return self.sim.xquat[:, self.root_body_id]
 
     @property
+    def free_joint_qpos(self) -> torch.Tensor:
+        """(num_worlds, 7) view of a floating root's pose in ``qpos``: position, quaternion wxyz."""
+        if self.free_qpos_adr is None:
+            raise ValueError(f"entity {self.name!r} has no floating root (its config's free_joint is None)")
+        return self.sim.qpos[:, self.free_qpos_adr : self.free_qpos_adr + 7]
+
+    @property
+    def free_joint_qvel(self) -> torch.Tensor:
+        """(num_worlds, 6) view of a floating root's velocity in ``qvel``: linear (world), angular (body)."""
+        if self.free_dof_adr is None:
+            raise ValueError(f"entity {self.name!r} has no floating root (its config's free_joint is None)")
+        return self.sim.qvel[:, self.free_dof_adr : self.free_dof_adr + 6]
+
+    @property
     def root_lin_vel_w(self) -> torch.Tensor:
         """World-frame linear velocity of a floating root (MuJoCo's free-joint qvel[0:3])."""
-        return self.sim.qvel[:, self.free_dof_adr : self.free_dof_adr + 3]
+        return self.free_joint_qvel[:, :3]
 
     @property
     def root_ang_vel_b(self) -> torch.Tensor:
         """Body-frame angular velocity of a floating root (MuJoCo's free-joint qvel[3:6])."""
-        return self.sim.qvel[:, self.free_dof_adr + 3 : self.free_dof_adr + 6]
+        return self.free_joint_qvel[:, 3:]
 
     @property
     def root_ang_vel_w(self) -> torch.Tensor:
@@ -165,10 +180,10 @@ class Entity:
     ) -> None:
         """Set a floating root's pose (pos, quat wxyz) and velocity (lin world, ang body) where ``mask``."""
         m = mask.unsqueeze(-1)
-        q = self.sim.qpos[:, self.free_qpos_adr : self.free_qpos_adr + 7]
+        q = self.free_joint_qpos
         q.copy_(torch.where(m, pose, q))
         if vel is not None:
-            v = self.sim.qvel[:, self.free_dof_adr : self.free_dof_adr + 6]
+            v = self.free_joint_qvel
             v.copy_(torch.where(m, vel, v))
 
     def write_joint_targets(self, mask: torch.Tensor, targets: torch.Tensor) -> None:

@@ -25,7 +25,7 @@ import importlib.util
 import math
 import sys
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import torch
@@ -37,6 +37,11 @@ from asap_robotics.entity import Entity
 from asap_robotics.mdp.term import Term
 from asap_robotics.sim import BUFFER_OVERFLOWS, Simulation, resolve_device
 from asap_robotics.terrain import TerrainCurriculum, generate_terrain
+
+if TYPE_CHECKING:
+    from asap_robotics.sensors import Sensor
+
+SensorT = TypeVar("SensorT", bound="Sensor")
 
 
 class Env(VecEnv):
@@ -406,6 +411,17 @@ class Env(VecEnv):
             self.terrain_levels.load_state_dict({"levels": levels})
         for term in self.cfg.curriculum.values():
             term.func(self, **term.params)
+
+    def sensor(self, name: str, kind: type[SensorT]) -> SensorT:
+        """The sensor ``name``, which the calling term needs to be a ``kind`` (e.g. contacts, for forces)."""
+        if name not in self.sensors:
+            raise KeyError(f"unknown sensor {name!r}; this env has: {', '.join(self.sensors) or 'none'}")
+        sensor = self.sensors[name]
+        if not isinstance(sensor, kind):
+            raise TypeError(
+                f"sensor {name!r} is a {type(sensor).__name__}, this term needs a {kind.__name__}"
+            )
+        return sensor
 
     def start_on_sub_terrain(self, name: str, level: int | None = None) -> None:
         """Start new episodes in every world on tiles of sub-terrain ``name``, the curriculum frozen there

@@ -16,6 +16,7 @@ from asap_robotics import mdp
 from asap_robotics import rotations as rot
 from asap_robotics.config import EnvConfig
 from asap_robotics.env import Env
+from asap_robotics.sensors import ContactSensor, HeightScan
 
 FLAT = torch.tensor([-50.0, 0.0, 0.0])
 """A point of the terrain's flat 20 m border (the tiles span x ∈ [−40, 40])."""
@@ -59,6 +60,16 @@ def test_layout_matches_isaac_lab_anymal_rough() -> None:
     # 10 x 20 tiles; the envs start on levels 0..5, spread over the columns.
     assert env.terrain.origins.shape == (10, 20, 3)
     assert int(env.terrain_levels.levels.max()) <= 5
+
+
+def test_terms_get_their_sensors_by_name_and_kind() -> None:
+    env = anymal_env(1)
+    assert env.sensor("feet_contact", ContactSensor) is env.sensors["feet_contact"]
+    assert env.sensor("height_scanner", HeightScan) is env.sensors["height_scanner"]
+    with pytest.raises(TypeError, match=r"sensor 'height_scanner' is a HeightScan, .* needs a ContactSensor"):
+        mdp.undesired_contacts(env, sensor="height_scanner", threshold=1.0)
+    with pytest.raises(KeyError, match=r"unknown sensor 'feet'; this env has: height_scanner, feet_contact"):
+        mdp.feet_air_time(env, sensor="feet", command="base_velocity", threshold=0.5)
 
 
 def test_height_scan_matches_the_terrain_formula_on_every_sub_terrain_type() -> None:

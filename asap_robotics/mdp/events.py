@@ -252,7 +252,7 @@ class push_by_setting_velocity(Term):  # snake case: tasks name it like the func
 
     def __call__(self, env: Env, mask: torch.Tensor) -> None:
         e = self.entity
-        velocity = env.sim.qvel[:, e.free_dof_adr : e.free_dof_adr + 6]
+        velocity = e.free_joint_qvel
         push = torch.rand_like(velocity) * self._span + self._low
         velocity.copy_(torch.where(mask.unsqueeze(-1), velocity + push, velocity))
 

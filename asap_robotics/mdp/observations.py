@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from asap_robotics import rotations as rot
+from asap_robotics.sensors import HeightScan
 
 if TYPE_CHECKING:
     from asap_robotics.env import Env
@@ -113,5 +114,5 @@ def projected_gravity(env: Env, entity: str = "robot") -> torch.Tensor:
 
 def height_scan(env: Env, sensor: str = "height_scanner", offset: float = 0.5) -> torch.Tensor:
     """Base height above each ray's hit, minus ``offset`` (Isaac Lab's ``height_scan``; clip it ±1)."""
-    scan = env.sensors[sensor]
+    scan = env.sensor(sensor, HeightScan)
     return scan.pos_w[:, 2:3] - scan.hit_z - offset

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from asap_robotics import rotations as rot
+from asap_robotics.sensors import ContactSensor
 
 if TYPE_CHECKING:
     from asap_robotics.env import Env
@@ -141,11 +142,11 @@ def joint_acc_l2(env: Env, entity: str = "robot") -> torch.Tensor:
 def feet_air_time(env: Env, sensor: str, command: str, threshold: float) -> torch.Tensor:
     """Σ over feet of (air time − ``threshold``) at each touchdown, zero for near-zero commands (Isaac Lab's
     ``feet_air_time``): long steps are rewarded, shuffling is penalized."""
-    contacts = env.sensors[sensor]
+    contacts = env.sensor(sensor, ContactSensor)
     reward = ((contacts.last_air_time - threshold) * contacts.first_contact).sum(-1)
     return reward * (env.commands[command].command[:, :2].norm(dim=-1) > 0.1)
 
 
 def undesired_contacts(env: Env, sensor: str, threshold: float) -> torch.Tensor:
     """Number of the sensor's bodies pressing on something with more than ``threshold`` N."""
-    return (env.sensors[sensor].force.norm(dim=-1) > threshold).sum(-1).float()
+    return (env.sensor(sensor, ContactSensor).force.norm(dim=-1) > threshold).sum(-1).float()

@@ -6,6 +6,8 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from asap_robotics.sensors import ContactSensor
+
 if TYPE_CHECKING:
     from asap_robotics.env import Env
 
@@ -42,4 +44,4 @@ def max_consecutive_success(env: Env, command: str, num_success: int) -> torch.T
 
 def illegal_contact(env: Env, sensor: str, threshold: float) -> torch.Tensor:
     """Any of the sensor's bodies (e.g. the base) presses on something with more than ``threshold`` N."""
-    return (env.sensors[sensor].force.norm(dim=-1) > threshold).any(-1)
+    return (env.sensor(sensor, ContactSensor).force.norm(dim=-1) > threshold).any(-1)
