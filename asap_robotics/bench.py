@@ -287,7 +287,7 @@ def inference_ms(runner: Runner, repeats: int) -> tuple[float, float]:
 
 
 def step_difference(
-    task: str, num_envs: int, device: str, steps: int = 50, **variant: bool
+    task: str, num_envs: int, device: str, steps: int = 50, **variant: Any
 ) -> dict[str, float]:
     """Largest difference between an eager env and one built with ``variant`` options, same actions.
 
@@ -694,10 +694,9 @@ def format_reference_table(rows: list[dict[str, Any]]) -> str:
             f"| {millions(r['train']['asap']['env_steps_per_s'])} "
         )
         references = [point for point in REFERENCE_POINTS if point.task == r["task"]]
-        for point in references or [None]:
-            if point is None:
-                lines.append(ours + "| – | – | – | – |")
-                continue
+        if not references:
+            lines.append(ours + "| – | – | – | – |")
+        for point in references:
             stepping = millions(point.stepping_env_steps_per_s) if point.stepping_env_steps_per_s else "–"
             lines.append(
                 ours + f"| {point.name} ({point.source}) | {point.num_envs}, {point.card} | {stepping} "
@@ -712,8 +711,12 @@ def failed_capture_check(device: str) -> dict[str, Any]:
     recording replays fresh random numbers. Run last: a capture that breaks CUDA breaks what follows."""
     recorder = CudaGraphRecorder(device)
     ones = torch.ones(8, device=device)
+
+    def read_on_host() -> None:
+        (ones * 2.0).sum().item()
+
     try:
-        recorder.record(lambda: (ones * 2.0).sum().item())
+        recorder.record(read_on_host)
         outcome = "recorded: a capture that reads on the host should fail"
     except CaptureFailed as failure:
         outcome = f"CaptureFailed ({failure})"

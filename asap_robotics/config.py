@@ -31,6 +31,7 @@ from asap_robotics.terrain import TerrainConfig
 
 if TYPE_CHECKING:
     from asap_robotics.env import Env
+    from asap_robotics.mdp.term import Term
     from robots.urdf import RobotInfo
 
 
@@ -69,7 +70,7 @@ Noise = UniformNoise | GaussianNoise
 class ObservationTerm:
     """One slice of an observation group: compute -> noise -> clip -> scale."""
 
-    func: Callable[..., torch.Tensor]
+    func: Callable[..., torch.Tensor] | type[Term]
     """``func(env, **params)`` returning ``(num_envs, dim)``."""
     params: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments for ``func``."""
@@ -95,7 +96,7 @@ class ObservationGroup:
 class RewardTerm:
     """A reward term; the env adds ``func(env, **params) * weight * dt`` each step."""
 
-    func: Callable[..., torch.Tensor]
+    func: Callable[..., torch.Tensor] | type[Term]
     """``func(env, **params)`` returning ``(num_envs,)``."""
     weight: float
     """Multiplier; a curriculum may change it during training. A zero weight skips the term."""
@@ -107,7 +108,7 @@ class RewardTerm:
 class TerminationTerm:
     """A condition that ends an episode."""
 
-    func: Callable[..., torch.Tensor]
+    func: Callable[..., torch.Tensor] | type[Term]
     """``func(env, **params)`` returning a bool ``(num_envs,)``."""
     params: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments for ``func``."""
@@ -119,7 +120,7 @@ class TerminationTerm:
 class EventTerm:
     """Something done to the worlds at start-up, on reset, or at random intervals."""
 
-    func: Callable[..., None]
+    func: Callable[..., None] | type[Term]
     """``func(env, mask, **params)``; acts on the worlds where ``mask`` is true."""
     mode: Literal["startup", "reset", "interval"]
     """When it runs."""
@@ -135,7 +136,7 @@ class EventTerm:
 class CurriculumTerm:
     """A change to the MDP driven by training progress, evaluated once per env step."""
 
-    func: Callable[..., None]
+    func: Callable[..., None] | type[Term]
     """``func(env, **params)``."""
     params: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments for ``func``."""
@@ -293,7 +294,7 @@ class EnvConfig:
     """Highest starting level of the terrain curriculum (``None``: any level)."""
     sensors: dict[str, SensorConfig] = field(default_factory=dict)
     """Sensors by name (contacts, height scan), updated once per step in their phase
-    (:mod:`asap_robotics.sensors`); terms read them as ``env.sensors[name]``."""
+    (:mod:`asap_robotics.sensors`); terms read them with ``env.sensor(name, kind)``, which checks the kind."""
     log_interval_steps: int = 24
     """Per-term episode statistics are reported every this many env steps (rsl-rl's steps per rollout)."""
     refresh_frames_after_reset: bool = True

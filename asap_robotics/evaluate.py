@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from rsl_rl.models import MLPModel
 
 import tasks
 from asap_robotics import metrics
@@ -56,7 +57,7 @@ class Policy:
     """The run's ``config.json``."""
     env: Env
     runner: Runner
-    actor: torch.nn.Module
+    actor: MLPModel
     observation_noise: bool
     """Whether the policy's observations carry the task's training noise."""
 

@@ -274,7 +274,7 @@ class EnvRenderer:
         self.tile_width, self.tile_height = width // self.cols, height // self.rows
         self.renderer = SceneRenderer(env.sim.mj_model, self.tile_width, self.tile_height)
         self.data = [mujoco.MjData(env.sim.mj_model) for _ in range(worlds)]
-        self.root_body = env.sim.body_id(env.cfg.entities["robot"].root_body)
+        self.root_body = env.entities["robot"].root_body_id
 
     @property
     def backend(self) -> str:

@@ -95,9 +95,9 @@ class PickAndLift:
             targets = []
             q_seed = q_now[world]
             for pos in (above, at, at, up):
-                arm = franka_joint_targets(pos, q_seed)
-                q_seed = np.concatenate((arm, q_seed[7:]))  # the next IK starts near this solution
-                targets.append((arm - default[world]) / scale)
+                arm_q = franka_joint_targets(pos, q_seed)
+                q_seed = np.concatenate((arm_q, q_seed[7:]))  # the next IK starts near this solution
+                targets.append((arm_q - default[world]) / scale)
             waypoints.append(targets)
         script = []
         previous = torch.zeros(env.num_envs, 7, device=env.device)  # a zero action holds the default pose

@@ -16,6 +16,7 @@ without the graph variants and with no kernels to count.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import tempfile
 import traceback
@@ -253,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
 
             mini_batches = cfg["algorithm"]["num_learning_epochs"] * cfg["algorithm"]["num_mini_batches"]
             updates["mini_batches"] = mini_batches
-            profile = profiled(runner.alg.update, device, 1, prepare=lambda r=runner: fill_rollout(r))
+            profile = profiled(runner.alg.update, device, 1, prepare=functools.partial(fill_rollout, runner))
             updates["host"] = host_summary(profile)
             updates["host_top_level_us_per_mini_batch"] = host_top_level_us(profile, mini_batches)
             updates["gpu"] = gpu_summary(profile, mini_batches)
@@ -261,13 +262,15 @@ def main(argv: list[str] | None = None) -> int:
                 # The update's first host synchronization: the transfer of the losses at its end, if none
                 # comes earlier
                 updates["first_sync_in_update"] = first_host_sync(
-                    lambda r=runner: (fill_rollout(r), r.alg.update()), warmup=1, calls=1
+                    functools.partial(fill_and_update, runner), warmup=1, calls=1
                 )
                 runner.alg.storage.clear()  # the update stopped at that synchronization
             if variant == "asap_captured" and device == "cuda":
                 with tempfile.TemporaryDirectory() as logs:
                     runner.logger.writer = SummaryWriter(logs)  # the logger's bookkeeping runs only then
-                    updates["first_sync_in_rollout_step"] = first_host_sync(lambda r=runner: rollout_step(r))
+                    updates["first_sync_in_rollout_step"] = first_host_sync(
+                        functools.partial(rollout_step, runner)
+                    )
                     runner.logger.writer.close()
                     runner.logger.writer = None
                 runner.alg.storage.clear()
@@ -277,6 +280,12 @@ def main(argv: list[str] | None = None) -> int:
             report[f"{variant}_update"] = updates
             save()
     return 0
+
+
+def fill_and_update(runner: Runner) -> None:
+    """A fresh rollout, then the update on it."""
+    fill_rollout(runner)
+    runner.alg.update()
 
 
 def first_host_sync(fn: Callable[[], Any], warmup: int = 3, calls: int = 3) -> str | None:

@@ -14,6 +14,7 @@ How each robot differs from its URDF is in its module's docstring (``robots.fran
 
 from __future__ import annotations
 
+import inspect
 import pathlib
 from types import ModuleType
 
@@ -37,7 +38,7 @@ def _module(name: str) -> ModuleType:
 def spec(name: str) -> mujoco.MjSpec:
     """A new spec of robot ``name``, from the MJCF cache (built on first use or when a source changes)."""
     module = _module(name)
-    sources = (pathlib.Path(module.__file__), module.info().source_urdf)
+    sources = (pathlib.Path(inspect.getfile(module)), module.info().source_urdf)
     return urdf.cached_spec(name, sources, module.build)
 
 

@@ -136,7 +136,8 @@ class ProgressLogger(Logger):
         def value(x: Any) -> torch.Tensor:
             return torch.as_tensor(x, dtype=torch.float32, device=self.device).sum()
 
-        sums = [sum(value(log.get(k, 0.0)) for log in logs) for k in faults]
+        zero = torch.zeros((), device=self.device)
+        sums = [sum((value(log.get(k, 0.0)) for log in logs), zero) for k in faults]
         newest = [value(next(log[k] for log in reversed(logs) if k in log)) for k in curricula]
         values = torch.stack([*sums, *newest]).tolist()
         return (

@@ -38,7 +38,7 @@ import functools
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import ClassVar, ParamSpec, TypeVar
+from typing import Any, ClassVar, ParamSpec, TypeVar
 
 import torch
 from rsl_rl.algorithms import PPO
@@ -194,6 +194,9 @@ class SmoothPPO(PPO):
 
     smoothness_weights: dict[str, float]
     """λ per term name of :meth:`smoothness_losses`; the weighted sum is added to the PPO loss."""
+    learning_rate: float
+    """rsl-rl's learning rate, which the adaptive schedule changes after every mini-batch (eager loop) or
+    update (captured loop)."""
     stores_critic_neighbours: ClassVar[bool] = False
     """Whether the neighbouring states are stored for the critic's observation groups too, not only for
     the actor's (see :meth:`history_groups`)."""
@@ -338,10 +341,11 @@ class SmoothPPO(PPO):
         """
 
         if self.graph_smoothness:
+            positional_only: Callable[..., dict[str, torch.Tensor]] = loss_function  # graphs take no kwargs
 
-            def logged_and_trained(*args: P.args) -> dict[str, torch.Tensor]:
+            def logged_and_trained(*args: Any) -> dict[str, torch.Tensor]:
                 # Only the sum gets a gradient: detached terms spare the backward graph their zero grads.
-                terms = loss_function(*args)
+                terms = positional_only(*args)
                 weighted = weighted_sum(terms, self.smoothness_weights)
                 return {**{name: term.detach() for name, term in terms.items()}, "smoothness": weighted}
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -95,8 +96,10 @@ class TerrainConfig:
 
 def rough_terrain_config(play: bool = False, seed: int = 0) -> TerrainConfig:
     """Isaac Lab's ``ROUGH_TERRAINS_CFG``: 10 x 20 tiles of 8 m, 20 m border; ``play``: 5 x 5 random tiles."""
-    stairs = dict(step_height_range=(0.05, 0.23), step_width=0.3, platform_width=3.0, border_width=1.0)
-    slope = dict(slope_range=(0.0, 0.4), platform_width=2.0, border_width=0.25)
+    stairs: dict[str, Any] = dict(
+        step_height_range=(0.05, 0.23), step_width=0.3, platform_width=3.0, border_width=1.0
+    )
+    slope: dict[str, Any] = dict(slope_range=(0.0, 0.4), platform_width=2.0, border_width=0.25)
     cfg = TerrainConfig(
         sub_terrains={
             "pyramid_stairs": PyramidStairs(proportion=0.2, **stairs),
