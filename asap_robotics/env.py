@@ -415,7 +415,7 @@ class Env(VecEnv):
     def sensor(self, name: str, kind: type[SensorT]) -> SensorT:
         """The sensor ``name``, which the calling term needs to be a ``kind`` (e.g. contacts, for forces)."""
         if name not in self.sensors:
-            raise ValueError(f"unknown sensor {name!r}; this env has: {', '.join(self.sensors) or 'none'}")
+            raise ValueError(f"unknown sensor {name!r}; choose one of: {', '.join(self.sensors) or '(none)'}")
         sensor = self.sensors[name]
         if not isinstance(sensor, kind):
             raise TypeError(

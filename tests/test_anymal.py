@@ -69,7 +69,7 @@ def test_terms_get_their_sensors_by_name_and_kind() -> None:
     with pytest.raises(TypeError, match=r"sensor 'height_scanner' is a HeightScan, .* needs a ContactSensor"):
         mdp.undesired_contacts(env, sensor="height_scanner", threshold=1.0)
     with pytest.raises(
-        ValueError, match=r"unknown sensor 'feet'; this env has: height_scanner, feet_contact"
+        ValueError, match=r"unknown sensor 'feet'; choose one of: height_scanner, feet_contact"
     ):
         mdp.feet_air_time(env, sensor="feet", command="base_velocity", threshold=0.5)
 

@@ -207,7 +207,7 @@ def test_a_fixed_base_and_a_missing_sensor_are_named_in_their_errors(reach_env: 
     # A term given the wrong entity or sensor name fails on the name, not deep inside an index expression.
     with pytest.raises(ValueError, match=r"entity 'robot' has no floating root"):
         mdp.base_lin_vel(reach_env, entity="robot")
-    with pytest.raises(ValueError, match=r"unknown sensor 'feet_contact'; this env has: none"):
+    with pytest.raises(ValueError, match=r"unknown sensor 'feet_contact'; choose one of: \(none\)"):
         mdp.illegal_contact(reach_env, sensor="feet_contact", threshold=1.0)
 
 
