@@ -37,6 +37,7 @@ def reach_config_with_nan(group_name: str, where: Callable[[Env], torch.Tensor |
     group = cfg.observations[group_name]
     name = next(iter(group.terms))
     healthy = group.terms[name].func
+    assert not isinstance(healthy, type), "the wrapper calls the first term as a function, not a Term class"
 
     def with_nan(env: Env, **params: object) -> torch.Tensor:
         return torch.where(torch.as_tensor(where(env)).reshape(-1, 1), torch.nan, healthy(env, **params))

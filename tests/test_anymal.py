@@ -56,10 +56,12 @@ def test_layout_matches_isaac_lab_anymal_rough() -> None:
     obs = env.get_observations()
     assert obs["policy"].shape == (2, 235) and env.num_actions == 12
     assert env.max_episode_length == 1000 and math.isclose(env.step_dt, 0.02)
-    assert env.sensors["height_scanner"].num_rays == 187
+    assert env.sensor("height_scanner", HeightScan).num_rays == 187
     # 10 x 20 tiles; the envs start on levels 0..5, spread over the columns.
-    assert env.terrain.origins.shape == (10, 20, 3)
-    assert int(env.terrain_levels.levels.max()) <= 5
+    terrain, levels = env.terrain, env.terrain_levels
+    assert terrain is not None and levels is not None
+    assert terrain.origins.shape == (10, 20, 3)
+    assert int(levels.levels.max()) <= 5
 
 
 def test_terms_get_their_sensors_by_name_and_kind() -> None:
@@ -77,6 +79,7 @@ def test_terms_get_their_sensors_by_name_and_kind() -> None:
 def test_height_scan_matches_the_terrain_formula_on_every_sub_terrain_type() -> None:
     env = anymal_env(6)
     terrain = env.terrain
+    assert terrain is not None
     types = terrain.type_names
     columns = [int(np.nonzero(terrain.tile_types[5] == k)[0][0]) for k in range(len(types))]
     origins = torch.as_tensor(terrain.origins[5, columns], dtype=torch.float32)
@@ -89,7 +92,7 @@ def test_height_scan_matches_the_terrain_formula_on_every_sub_terrain_type() -> 
     )
     robot.write_root_state(torch.ones(6, dtype=torch.bool), pose)
     env.sim.kinematics()
-    scan = env.sensors["height_scanner"]
+    scan = env.sensor("height_scanner", HeightScan)
     scan.update(env.step_dt)
     grid = torch.as_tensor(scan.grid_points_b)
     cos, sin = torch.cos(yaw).unsqueeze(-1), torch.sin(yaw).unsqueeze(-1)
@@ -118,7 +121,7 @@ def test_default_targets_stand_on_a_flat_tile_for_two_seconds() -> None:
     assert ((end - settled).abs() < 0.05).all(), (settled, end)
     assert (end > 0.35).all()
     assert (robot.projected_gravity_b[:, 2] < -0.95).all()  # upright
-    assert env.sensors["feet_contact"].in_contact.all()
+    assert env.sensor("feet_contact", ContactSensor).in_contact.all()
 
 
 def test_random_actions_on_the_rough_grid_stay_finite_and_slow() -> None:
@@ -143,7 +146,7 @@ def test_a_dropped_robot_lands_with_the_air_time_it_spent_in_the_air() -> None:
     place(env, FLAT.unsqueeze(0))
     for _ in range(50):
         env.step(torch.zeros(1, 12))
-    feet = env.sensors["feet_contact"]
+    feet = env.sensor("feet_contact", ContactSensor)
     assert feet.in_contact.all()
     robot = env.robot
     lifted = robot.root_pos_w.clone()
@@ -184,7 +187,7 @@ def test_a_thigh_on_the_ground_is_penalized() -> None:
     env = anymal_env(1)
     place(env, FLAT.unsqueeze(0))
     _lay(env, roll=math.pi / 2, height=0.25)  # on its side: the lower thighs reach the ground
-    thighs = env.sensors["thigh_contact"]
+    thighs = env.sensor("thigh_contact", ContactSensor)
     for _ in range(15):
         env.step(torch.zeros(1, 12))
         if (thighs.force.norm(dim=-1) > 1.0).any():
@@ -216,6 +219,7 @@ def test_the_base_on_the_ground_ends_the_episode() -> None:
 def test_the_curriculum_promotes_and_demotes_by_the_rule() -> None:
     env = anymal_env(3)
     levels = env.terrain_levels
+    assert levels is not None
     levels.levels[:] = 3
     env.env_origins.copy_(levels.origins[levels.levels, levels.types])
     env._reset(torch.ones(3, dtype=torch.bool))
@@ -255,14 +259,16 @@ def test_overflow_is_reported_when_nconmax_is_too_small(capsys: pytest.CaptureFi
 def test_episodes_can_start_on_one_sub_terrain_type() -> None:
     env = anymal_env(3)
     env.start_on_sub_terrain("pyramid_stairs_inv", level=3)
-    col = env.terrain.column_types.index("pyramid_stairs_inv")
-    expected = torch.as_tensor(env.terrain.origins[3, col], dtype=torch.float32).expand(3, 3)
+    terrain = env.terrain
+    assert terrain is not None
+    col = terrain.column_types.index("pyramid_stairs_inv")
+    expected = torch.as_tensor(terrain.origins[3, col], dtype=torch.float32).expand(3, 3)
     torch.testing.assert_close(env.env_origins, expected)
     assert not env.terrain_curriculum_active
     # The new episodes start there (U(±0.5 m) around the origin), and the height scan sees the pit's floor.
     offset = env.robot.root_pos_w[:, :2] - expected[:, :2]
     assert (offset.abs() <= 0.5 + 1e-5).all()
-    scan = env.sensors["height_scanner"]
+    scan = env.sensor("height_scanner", HeightScan)
     torch.testing.assert_close(scan.hit_z.median(dim=1).values, expected[:, 2], atol=1e-4, rtol=0)
     with pytest.raises(ValueError, match="unknown sub-terrain 'stairs'; choose one of: pyramid_stairs, "):
         env.start_on_sub_terrain("stairs")
@@ -272,8 +278,10 @@ def test_play_differs_from_training_only_in_terrain_and_pushes() -> None:
     train = tasks.get("anymal_rough").env_config(play=False)
     play = tasks.get("anymal_rough").env_config(play=True)
     assert "push_robot" in train.events and "push_robot" not in play.events
-    assert train.terrain.curriculum and not play.terrain.curriculum
-    assert (play.terrain.num_rows, play.terrain.num_cols) == (5, 5)
+    train_terrain, play_terrain = train.terrain, play.terrain
+    assert train_terrain is not None and play_terrain is not None
+    assert train_terrain.curriculum and not play_terrain.curriculum
+    assert (play_terrain.num_rows, play_terrain.num_cols) == (5, 5)
     for field in dataclasses.fields(train):
         if field.name not in ("scene", "terrain", "events"):
             assert repr(getattr(train, field.name)) == repr(getattr(play, field.name)), field.name

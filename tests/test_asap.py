@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import math
+from typing import Any, TypedDict
 
 import numpy as np
 import pytest
@@ -166,8 +167,10 @@ def test_temporal_loss_weight_is_stop_gradient() -> None:
     temporal_loss(a_next, a_mid, a_prev, torch.tensor([True])).backward()
     # d/da_next of 0.5·d²·w with w constant is d·w (d: second difference); a gradient through w adds to it
     second_difference, weight = 0.7 - 0.4 - 0.1, math.tanh(1 / (0.8 + 1e-4) ** 2)
-    assert a_next.grad.item() == pytest.approx(second_difference * weight, rel=1e-5)
-    assert a_mid.grad.item() == pytest.approx(-2 * second_difference * weight, rel=1e-5)
+    next_grad, mid_grad = a_next.grad, a_mid.grad
+    assert next_grad is not None and mid_grad is not None
+    assert next_grad.item() == pytest.approx(second_difference * weight, rel=1e-5)
+    assert mid_grad.item() == pytest.approx(-2 * second_difference * weight, rel=1e-5)
 
 
 def caps_batch(valid_t1: list[bool]) -> RolloutStorage.Batch:
@@ -364,9 +367,15 @@ def test_l2c2_refuses_a_state_dependent_std() -> None:
 # ---------------------------------------------------------------------------------------------------------
 
 
+class ActorKwargs(TypedDict):
+    hidden_dims: list[int]
+    obs_normalization: bool
+    distribution_cfg: dict[str, Any]
+
+
 def predictor_and_plain_models() -> tuple[PredictorMLPModel, MLPModel, TensorDict]:
     obs = TensorDict({"policy": torch.randn(5, OBS_DIM)}, batch_size=[5])
-    kwargs = {
+    kwargs: ActorKwargs = {
         "hidden_dims": [16, 8],
         "obs_normalization": True,
         "distribution_cfg": {"class_name": "rsl_rl.modules:GaussianDistribution", "init_std": 0.5},
@@ -745,6 +754,7 @@ def test_compiled_terms_and_their_sum_match_the_eager_ones(compile_mode: str | N
     assert torch.allclose(eager_terms["smoothness"], expected_sum)
     for eager_grad, compiled_grad in zip(eager_grads, compiled_grads, strict=True):
         assert eager_grad is not None and eager_grad.abs().sum() > 0
+        assert compiled_grad is not None
         assert torch.allclose(compiled_grad, eager_grad, atol=1e-6)
 
 
@@ -811,6 +821,7 @@ def test_graphed_region_detaches_the_logged_terms_and_trains_through_their_sum()
     assert graph_terms["smoothness"].requires_grad
     assert not any(graph_terms[name].requires_grad for name in ("asap_L_S", "asap_L_P", "asap_L_T"))
     for graph_grad, eager_grad in zip(graph_grads, eager_grads, strict=True):
+        assert graph_grad is not None and eager_grad is not None
         assert torch.equal(graph_grad, eager_grad)
     leaves = [value.clone().requires_grad_() for value in inputs]
     replayed(*leaves, head, (0, 16, 32), valid, valid, "reference", 1e-4)

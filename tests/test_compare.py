@@ -13,7 +13,7 @@ import tasks
 from asap_robotics.compare import RunResult, format_table, table_rows, table_text, training_figures
 
 
-def run_result(method: str, seed: int, episodes: list[tuple[float, float]]) -> RunResult:
+def run_result(method: str, seed: int | None, episodes: list[tuple[float, float]]) -> RunResult:
     report = {"episodes": [{"re": re, "sm": sm} for re, sm in episodes]}
     return RunResult(f"{method}_s{seed}", method, seed, "model_9.pt", 10, "", report, [np.zeros((3, 2))])
 

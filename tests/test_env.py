@@ -348,7 +348,8 @@ def test_class_terms_are_built_once_and_reset_with_the_episodes() -> None:
 
 def test_a_class_that_is_no_term_is_refused() -> None:
     def bad(cfg: EnvConfig) -> None:
-        cfg.observations["critic"].terms["bad"] = ObservationTerm(dict)
+        # A class that is no Term, on purpose: the env must refuse it at build time.
+        cfg.observations["critic"].terms["bad"] = ObservationTerm(dict)  # type: ignore[arg-type]
 
     with pytest.raises(TypeError, match=r"must subclass asap_robotics\.mdp\.Term"):
         tasks.make_env("reach", num_envs=1, device="cpu", configure=bad)

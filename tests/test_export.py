@@ -11,6 +11,7 @@ import onnx
 import onnxruntime
 import pytest
 import torch
+from rsl_rl.models import MLPModel
 from tensordict import TensorDict
 
 import play
@@ -25,7 +26,7 @@ from asap_robotics.rl.runner import Runner
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
 
 
-def actor_input(actor: torch.nn.Module, env_obs: TensorDict, flat: torch.Tensor) -> TensorDict:
+def actor_input(actor: MLPModel, env_obs: TensorDict, flat: torch.Tensor) -> TensorDict:
     """``flat`` (batch, obs_dim) split into the actor's observation groups, in the actor's order."""
     sizes = [env_obs[group].shape[-1] for group in actor.obs_groups]
     return TensorDict(
@@ -33,7 +34,7 @@ def actor_input(actor: torch.nn.Module, env_obs: TensorDict, flat: torch.Tensor)
     )
 
 
-def assert_files_act_like(actor: torch.nn.Module, env_obs: TensorDict, onnx_path: str, jit_path: str) -> None:
+def assert_files_act_like(actor: MLPModel, env_obs: TensorDict, onnx_path: str, jit_path: str) -> None:
     """The ONNX and TorchScript files give the actor's deterministic action on random observations."""
     generator = torch.Generator().manual_seed(0)
     for batch in (1, 13):

@@ -48,7 +48,9 @@ def terms_and_gradients(loss, head: nn.Linear, batch: int = 8) -> tuple[dict, li
     stacked, hidden, valid_t1, valid_t2 = asap_inputs(batch)
     terms = loss(stacked, hidden, head, starts(batch), valid_t1, valid_t2, "reference", 1e-4)
     sum(terms.values()).backward()
-    return terms, [stacked.grad, hidden.grad, head.weight.grad, head.bias.grad]
+    grads = [g for g in (stacked.grad, hidden.grad, head.weight.grad, head.bias.grad) if g is not None]
+    assert len(grads) == 4, "every input and parameter of the head gets a gradient"
+    return terms, grads
 
 
 def test_bound_call_routes_tensors_modules_and_constants_to_their_places() -> None:

@@ -4,6 +4,7 @@ randomization that changes the dynamics, the gripper action and contact-buffer o
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import mujoco
 import pytest
@@ -19,8 +20,8 @@ from asap_robotics.scripted import PickAndLift
 OPEN_HOLD = torch.tensor([0.0] * 7 + [1.0])  # arm at its default pose, gripper open
 
 
-def lift_env(num_envs: int = 4, seed: int = 0, **options: object) -> Env:
-    return tasks.make_env("lift", num_envs=num_envs, device="cpu", seed=seed, **options)
+def lift_env(num_envs: int = 4, seed: int = 0, configure: Callable[[EnvConfig], None] | None = None) -> Env:
+    return tasks.make_env("lift", num_envs=num_envs, device="cpu", seed=seed, configure=configure)
 
 
 def longer_episodes(cfg: EnvConfig) -> None:
@@ -154,7 +155,9 @@ def test_randomized_mass_is_felt_by_the_table_in_every_world() -> None:
     assert torch.allclose(env.sim.model_fields["body_subtreemass"][:, body], mass)
     for _ in range(25):
         env.step(OPEN_HOLD.expand(4, -1))
-    z_dof = env.entities["object"].free_dof_adr + 2
+    free_dof = env.entities["object"].free_dof_adr
+    assert free_dof is not None
+    z_dof = free_dof + 2
     support = wp.to_torch(env.sim.wp_data.qfrc_constraint)[:, z_dof]
     assert torch.allclose(support, mass * 9.81, rtol=0.02), (support, mass * 9.81)
 

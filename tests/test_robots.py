@@ -165,7 +165,7 @@ def test_mujoco_warp_put_model(name: str) -> None:
     import mujoco_warp
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     model = robots.model(name)
     with wp.ScopedDevice("cpu"):
         warp_model = mujoco_warp.put_model(model)
@@ -225,12 +225,12 @@ def test_anymal_dc_motor_follows_the_torque_speed_envelope() -> None:
     data = mujoco.MjData(model)
     speed, error = _envelope_grid()
     qpos, qvel, ctrl = _anymal_states(model, speed, error)
-    force = []
+    forces = []
     for q, v, u in zip(qpos, qvel, ctrl, strict=True):
         data.qpos, data.qvel, data.ctrl = q, v, u
         mujoco.mj_forward(model, data)
-        force.append(data.actuator_force.copy())
-    force = np.concatenate(force)[: len(speed)]
+        forces.append(data.actuator_force.copy())
+    force = np.concatenate(forces)[: len(speed)]
     within = np.abs(speed) <= DC_VELOCITY_LIMIT
     np.testing.assert_allclose(force[within], _isaac_lab_dc_motor(error, speed)[within], rtol=0, atol=1e-9)
     np.testing.assert_allclose(force, _back_emf_dc_motor(error, speed), rtol=0, atol=1e-9)
@@ -266,7 +266,7 @@ def test_anymal_dc_motor_in_mujoco_warp() -> None:
     import mujoco_warp
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     spec = robots.spec("anymal_c")
     robots.disable_collisions(spec)  # actuation only: no contact kernels to compile
     model = spec.compile()
@@ -376,7 +376,12 @@ def test_cache_hit_and_rebuild(tmp_path: pathlib.Path, monkeypatch: pytest.Monke
     monkeypatch.setenv(urdf.CACHE_ENV_VAR, str(tmp_path))
     builds: list[str] = []
     real_build = franka.build
-    monkeypatch.setattr(franka, "build", lambda: builds.append("franka") or real_build())
+
+    def counting_build() -> mujoco.MjSpec:
+        builds.append("franka")
+        return real_build()
+
+    monkeypatch.setattr(franka, "build", counting_build)
 
     first = robots.model("franka")
     assert len(builds) == 1
@@ -428,4 +433,6 @@ def test_disable_collisions() -> None:
 
 
 def _sources(name: str) -> tuple[pathlib.Path, ...]:
-    return (pathlib.Path(MODULES[name].__file__), robots.info(name).source_urdf)
+    module_file = MODULES[name].__file__
+    assert module_file is not None
+    return (pathlib.Path(module_file), robots.info(name).source_urdf)

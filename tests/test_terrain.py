@@ -52,11 +52,12 @@ def _ray_heights(model: mujoco.MjModel, data: mujoco.MjData, x: np.ndarray, y: n
     groups[TERRAIN_GROUP] = 1
     geomid = np.zeros(1, dtype=np.int32)
     down = np.array([0.0, 0.0, -1.0])
-    dist = [
-        mujoco.mj_ray(model, data, np.array([a, b, start]), down, groups, 1, -1, geomid)
-        for a, b in zip(x, y, strict=True)
-    ]
-    dist = np.array(dist)
+    dist = np.array(
+        [
+            mujoco.mj_ray(model, data, np.array([a, b, start]), down, groups, 1, -1, geomid)
+            for a, b in zip(x, y, strict=True)
+        ]
+    )
     return np.where(dist >= 0, start - dist, np.nan)
 
 
