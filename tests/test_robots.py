@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import pathlib
 
 import mujoco
@@ -433,6 +434,5 @@ def test_disable_collisions() -> None:
 
 
 def _sources(name: str) -> tuple[pathlib.Path, ...]:
-    module_file = MODULES[name].__file__
-    assert module_file is not None
-    return (pathlib.Path(module_file), robots.info(name).source_urdf)
+    # The files robots.spec keys its cache on, found the same way.
+    return (pathlib.Path(inspect.getfile(MODULES[name])), robots.info(name).source_urdf)
