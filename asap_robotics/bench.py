@@ -51,7 +51,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import mujoco_warp as mjw
 import torch
 import warp as wp
 from rsl_rl.runners import OnPolicyRunner
@@ -93,7 +92,7 @@ def record_raw_physics(env: Env) -> wp.Graph:
 
         def substeps() -> None:
             for _ in range(sim.substeps):
-                mjw.step(sim.wp_model, sim.wp_data)
+                sim.physics_step()
 
         substeps()  # kernels loaded before the capture
         with wp.ScopedCapture() as capture:

@@ -16,11 +16,16 @@ import gc
 import os
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from typing import TYPE_CHECKING
 
 import mujoco
 import mujoco_warp as mjw
 import torch
 import warp as wp
+
+if TYPE_CHECKING:
+    from asap_robotics.terrain.collision_window import WindowLayout
+    from asap_robotics.terrain.window_refill import WindowRefill
 
 # Kernel loads and compilations are logged at INFO; keep training output readable.
 wp.config.log_level = wp.LOG_WARNING
@@ -83,6 +88,25 @@ def resolve_device(device: str) -> str:
 
 
 @contextmanager
+def _collisions_moved(model: mujoco.MjModel, layout: WindowLayout | None) -> Iterator[None]:
+    """Inside the block, the collision window's slots collide as the terrain did, and the terrain geoms they
+    stand for do not (C MuJoCo's model, outside the block, has it the other way round)."""
+    if layout is None:
+        yield
+        return
+    terrain, slots = list(layout.windowed), list(layout.slots)
+    saved = {name: getattr(model, name).copy() for name in ("geom_contype", "geom_conaffinity")}
+    for name, values in saved.items():
+        getattr(model, name)[slots] = values[terrain[0]]
+        getattr(model, name)[terrain] = 0
+    try:
+        yield
+    finally:
+        for name, values in saved.items():
+            getattr(model, name)[:] = values
+
+
+@contextmanager
 def _no_gc() -> Iterator[None]:
     # A Warp object finalized by the garbage collector during a capture would record its free into the
     # graph and corrupt later replays.
@@ -108,6 +132,7 @@ class Simulation:
         nconmax: int,
         njmax: int,
         randomized_fields: Sequence[str] = (),
+        collision_window: WindowRefill | None = None,
     ) -> None:
         """Upload ``model`` for ``num_worlds`` worlds and record the step, reset and kinematics graphs.
 
@@ -119,6 +144,10 @@ class Simulation:
             nconmax: Contacts allocated per world (keep it tight: oversizing slows every step).
             njmax: Constraint rows allocated per world (joint limits, contacts, friction).
             randomized_fields: ``mjw.Model`` field names that get one value per world.
+            collision_window: Slots that let each world collide only with the terrain near its robot
+                (:mod:`asap_robotics.terrain.collision_window`), filled before every physics step. The
+                MuJoCo-Warp model then has the terrain geoms the slots stand for non-colliding; ``model``
+                itself (C MuJoCo's: the renderer's) keeps them.
         """
         self.mj_model = model
         self._names = name_tables(model)
@@ -133,9 +162,18 @@ class Simulation:
         if unknown:
             raise ValueError(f"cannot randomize unknown model fields {unknown}")
 
+        self.collision_window = collision_window
+        batched = list(self.randomized_fields)
+        if collision_window is not None:
+            from asap_robotics.terrain.window_refill import BATCHED_FIELDS
+
+            batched += [f for f in BATCHED_FIELDS if f not in batched]
         with wp.ScopedDevice(self.wp_device):
-            self.wp_model = mjw.put_model(model, batch_sizes={f: num_worlds for f in self.randomized_fields})
+            with _collisions_moved(model, collision_window.layout if collision_window else None):
+                self.wp_model = mjw.put_model(model, batch_sizes=dict.fromkeys(batched, num_worlds))
             self.wp_data = mjw.make_data(model, nworld=num_worlds, nconmax=nconmax, njmax=njmax)
+            if collision_window is not None:
+                collision_window.bind(self.wp_model, self.wp_data)
             # The device would print a line per overflowing world and substep; the env counts the
             # overflows instead and reports them once per training iteration.
             self.wp_model.opt.warn_overflow = 0
@@ -176,10 +214,16 @@ class Simulation:
 
     def _step_once(self) -> None:
         for _ in range(self.substeps):
-            mjw.step(self.wp_model, self.wp_data)
+            self.physics_step()
         # mj_step leaves the frames at the state before its last integration: bring them up to date so
         # that rewards and observations see the poses of the new state.
         mjw.kinematics(self.wp_model, self.wp_data)
+
+    def physics_step(self) -> None:
+        """One MuJoCo-Warp physics step (Warp launches, no graph), the collision window filled first."""
+        if self.collision_window is not None:
+            self.collision_window.fill()
+        mjw.step(self.wp_model, self.wp_data)
 
     def _reset_once(self) -> None:
         mjw.reset_data(self.wp_model, self.wp_data, reset=self._reset_mask_wp)
@@ -280,6 +324,8 @@ class Simulation:
         """Refresh the model constants derived from masses and inertias after they were randomized."""
         with wp.ScopedDevice(self.wp_device):
             mjw.set_const(self.wp_model, self.wp_data)
+            if self.collision_window is not None:
+                self.collision_window.read_sources()
 
     # Name lookup -------------------------------------------------------------------------------------
 

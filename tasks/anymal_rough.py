@@ -24,8 +24,13 @@ Differences from Isaac Lab, where MuJoCo differs:
 - Actuators: Isaac Lab's documented DC-motor alternative to its actuator network (``robots.anymal_c``).
 - Terrain: stairs are boxes, grid boxes, noise and slopes a heightfield per tile (see
   :mod:`asap_robotics.terrain`).
-- Collisions: only the feet, the lower and upper shanks, the thighs and the trunk's three main boxes touch
-  the terrain (19 geoms); the robot has no self-collisions (Isaac Lab: off as well for ANYmal).
+- Collisions: only the feet, the lower and upper shanks, the thighs and the trunk's three main boxes collide
+  (19 geoms), with the terrain and with each other (Isaac Lab's ``enabled_self_collisions=True``; MuJoCo
+  leaves out parent-child pairs). The self pairs add 144 to the 1007 pairs per world that the terrain's
+  collision window leaves, at no measurable cost on the CPU (1169 vs 1172 env steps/s of raw physics, 64
+  worlds), and 300 steps of random actions in 64 worlds made no self-contact. Each world collides only
+  with the terrain around its robot (:mod:`asap_robotics.terrain.collision_window`), which touches the same
+  geoms at the same points as the whole terrain would.
 - Friction: Isaac Lab multiplies the terrain's 1.0 by the robot's static 0.8 / dynamic 0.6; MuJoCo has one
   coefficient per contact, the robot's geoms carry 0.8 with a higher priority than the terrain's.
 - Contact sensing: MuJoCo contact sensors (net force of each foot's, thigh's and the trunk's contacts),
@@ -47,6 +52,7 @@ import mujoco
 import robots
 from asap_robotics import mdp
 from asap_robotics.config import (
+    CurriculumTerm,
     EntityConfig,
     EnvConfig,
     EventTerm,
@@ -65,7 +71,8 @@ from asap_robotics.terrain import Terrain, TerrainConfig, add_terrain, rough_ter
 LEGS = ("LF", "RF", "LH", "RH")
 TERRAIN_GROUP = 2
 ROBOT_CONTYPE = 2
-"""The robot's colliding geoms: bit 2 (not shared with each other), touching the terrain's bit 1."""
+"""The robot's colliding geoms: type bit 2, affinity bits 1 | 2, so that they touch the terrain (bit 1) and
+each other."""
 COLLIDING_GEOMS = (
     *(f"{leg}_FOOT" for leg in LEGS),
     *(f"{leg}_FOOT_adapter" for leg in LEGS),
@@ -85,7 +92,7 @@ def scene(terrain: Terrain) -> mujoco.MjModel:
     spec = robots.spec("anymal_c")
     for geom in spec.geoms:
         if geom.name in COLLIDING_GEOMS:
-            geom.contype, geom.conaffinity = ROBOT_CONTYPE, 1
+            geom.contype, geom.conaffinity = ROBOT_CONTYPE, 1 | ROBOT_CONTYPE
             geom.friction = [ROBOT_FRICTION, 0.005, 0.0001]
             geom.priority = 1  # its friction, not the terrain's, is the contact's
         else:
@@ -153,11 +160,12 @@ def env_config(play: bool = False) -> EnvConfig:
         scene=scene,
         terrain=_terrain_config(play),
         entities={"robot": EntityConfig.of_robot(info, soft_joint_limit_factor=0.95)},
-        # Measured by benchmarks/contact_budget.py (64 worlds on the rough grid, 1000 steps of random
-        # actions, std 0.5): 6 contacts per world on average, 14 at the 99.9th percentile and 45 at most
-        # (a robot falling onto stairs), at most 89 constraint rows; and ~19 broadphase candidates per world
-        # at all times: the heightfield's bounding box holds all 19 colliding robot geoms. Candidates and
-        # contacts share the buffer of nconmax × worlds; the row limit is per world.
+        # Measured by benchmarks/contact_budget.py (64 worlds on the rough grid, random actions, std 0.5;
+        # with the collision window and self-collisions, 300 steps): 5.7 contacts per world on average, 14
+        # at the 99.9th percentile and 24 at most, at most 66 constraint rows, and 6.2 broadphase
+        # candidates per world on average (the window's slots and the self pairs together). Candidates and
+        # contacts share the buffer of nconmax × worlds; the row limit is per world. (Before the window,
+        # over 1000 steps: 45 contacts and 89 rows at most.)
         sim=SimConfig(dt=0.005, decimation=4, nconmax=32, njmax=128, iterations=10, ls_iterations=20),
         episode_length_s=20.0,
         actions={"joint_pos": mdp.JointPositionActionConfig(scale=0.5, use_default_offset=True)},
@@ -208,6 +216,11 @@ def env_config(play: bool = False) -> EnvConfig:
             ),
         },
         events=events,
+        curriculum={
+            "terrain_levels": CurriculumTerm(
+                mdp.terrain_levels_vel, mode="episode_end", params={"command": "base_velocity"}
+            )
+        },
     )
 
 

@@ -220,12 +220,15 @@ class Runner(OnPolicyRunner):
         env: Env,
         train_cfg: dict,
         log_dir: str | None = None,
-        device: str = "cpu",
+        device: str | None = None,
         on_checkpoint: Callable[[], None] | None = None,
     ) -> None:
         """rsl-rl's runner; ``on_checkpoint`` is called at every checkpoint, just before its file is
-        written (train.py writes ``metrics.json`` there: the history never lags behind the checkpoints)."""
-        super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        written (train.py writes ``metrics.json`` there: the history never lags behind the checkpoints).
+
+        ``device`` defaults to the env's: rsl-rl's own default ("cpu") put a CUDA env's policy and update
+        on the CPU, one transfer per step, and made a benchmark's training figure 15x too slow."""
+        super().__init__(env, train_cfg, log_dir=log_dir, device=device or env.device)
         self.on_checkpoint = on_checkpoint
         # rsl-rl checks the env's outputs for NaN after every step, a host synchronization each time; the
         # env counts them on the device instead, and the logger checks the counts once per iteration.

@@ -29,6 +29,7 @@ meshes with vertical faces, PhysX colliding with them):
   vertical faces of the meshes.
 """
 
+from asap_robotics.terrain.collision_window import CollisionWindowConfig
 from asap_robotics.terrain.curriculum import TerrainCurriculum
 from asap_robotics.terrain.generator import (
     Terrain,
@@ -48,6 +49,7 @@ from asap_robotics.terrain.sub_terrains import (
 )
 
 __all__ = [
+    "CollisionWindowConfig",
     "PyramidSlope",
     "PyramidStairs",
     "RandomGrid",

@@ -34,6 +34,12 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from asap_robotics.terrain.collision_window import (
+    CollisionWindowConfig,
+    WindowLayout,
+    WindowTable,
+    window_table,
+)
 from asap_robotics.terrain.sub_terrains import (
     PyramidSlope,
     PyramidStairs,
@@ -92,6 +98,10 @@ class TerrainConfig:
     """Colour of the heightfield."""
     box_rgba: tuple[float, float, float, float] = (0.55, 0.52, 0.46, 1.0)
     """Colour of the stair boxes."""
+    collision_window: CollisionWindowConfig | None = field(default_factory=CollisionWindowConfig)
+    """On MuJoCo-Warp, each world collides only with the terrain geoms near its robot
+    (:mod:`asap_robotics.terrain.collision_window`); None: with the whole terrain. C MuJoCo always
+    collides with the whole terrain."""
 
 
 def rough_terrain_config(play: bool = False, seed: int = 0) -> TerrainConfig:
@@ -149,6 +159,42 @@ class Terrain:
     geom_names: tuple[str, ...] = field(init=False)
     """The terrain's geom names in the spec: the tile heightfields in row-major order, the border boxes,
     then the stair boxes in ``boxes`` order."""
+
+    def slot_names(self) -> tuple[str, ...]:
+        """The collision window's slot geoms in the spec: heightfield slots, then box slots (empty without
+        a window)."""
+        if self.config.collision_window is None:
+            return ()
+        table, name = self.collision_window_table, self.config.name
+        return (
+            *(f"{name}_hfield_slot{i}" for i in range(table.hfield_slots)),
+            *(f"{name}_box_slot{i}" for i in range(table.box_slots)),
+        )
+
+    @functools.cached_property
+    def collision_window_table(self) -> WindowTable:
+        """The terrain geoms within reach of each cell, for the collision window's slots."""
+        window = self.config.collision_window
+        if window is None:
+            raise ValueError("this terrain has no collision window (TerrainConfig.collision_window is None)")
+        rows, cols = self.tile_types.shape
+        size_x, size_y = self.config.tile_size
+        corners = [self.tile_corner(row, col) for row in range(rows) for col in range(cols)]
+        tiles = np.array([(x0, x0 + size_x, y0, y0 + size_y) for x0, y0 in corners])
+        x0, y0 = corners[0]
+        grid = (x0, x0 + rows * size_x, y0, y0 + cols * size_y)
+        return window_table(tiles, self.boxes[:, :4], grid, window)
+
+    def collision_window_layout(self, model: mujoco.MjModel) -> WindowLayout:
+        """Where this terrain's collision window sits in ``model`` (built with :func:`add_terrain`)."""
+        num_tiles, num_border = self.tile_types.size, len(self.border_boxes)
+        return WindowLayout.of(
+            model,
+            self.collision_window_table,
+            tiles=self.geom_names[:num_tiles],
+            boxes=self.geom_names[num_tiles + num_border :],
+            slots=self.slot_names(),
+        )
 
     def __post_init__(self) -> None:
         name = self.config.name
@@ -343,7 +389,9 @@ def generate_terrain(cfg: TerrainConfig) -> Terrain:
 
 
 def add_terrain(spec: mujoco.MjSpec, cfg: TerrainConfig | Terrain) -> Terrain:
-    """Add a terrain to ``spec``'s worldbody: a heightfield per tile, the border and the stair boxes.
+    """Add a terrain to ``spec``'s worldbody: a heightfield per tile, the border and the stair boxes, and
+    with a collision window its slots, parked (heightfield slots before the border, box slots last: the
+    order of the terrain geoms they stand for).
 
     ``cfg`` is a config (generated here) or an already generated :class:`Terrain` (the env generates it
     once, for its origins, and the task's scene adds that one).
@@ -380,6 +428,28 @@ def add_terrain(spec: mujoco.MjSpec, cfg: TerrainConfig | Terrain) -> Terrain:
                 rgba=list(cfg.rgba),
                 **common,
             )
+    # The slots collide on MuJoCo-Warp only (the simulation swaps their collision bits with the terrain's
+    # when it uploads the model); in C MuJoCo they are inert, hidden, and stand on the first tile, inside
+    # the terrain's bounds, so that the model's statistics (which size the renderer's view) stay the same.
+    window = cfg.collision_window
+    slots = iter(terrain.slot_names())
+    first_tile = spec.geom(terrain.geom_names[0])
+    slot_common: dict[str, Any] = dict(
+        group=window.geom_group if window else 0,
+        contype=0,
+        conaffinity=0,
+        friction=list(cfg.friction),
+        rgba=[0.0, 0.0, 0.0, 0.0],
+        pos=list(first_tile.pos),
+    )
+    if window is not None:
+        for _ in range(terrain.collision_window_table.hfield_slots):
+            spec.worldbody.add_geom(
+                name=next(slots),
+                type=mujoco.mjtGeom.mjGEOM_HFIELD,
+                hfieldname=terrain.geom_names[0],
+                **slot_common,
+            )
     for box, rgba in (
         *((b, cfg.rgba) for b in terrain.border_boxes),
         *((b, cfg.box_rgba) for b in terrain.boxes),
@@ -393,4 +463,9 @@ def add_terrain(spec: mujoco.MjSpec, cfg: TerrainConfig | Terrain) -> Terrain:
             rgba=list(rgba),
             **common,
         )
+    if window is not None:
+        for _ in range(terrain.collision_window_table.box_slots):
+            spec.worldbody.add_geom(
+                name=next(slots), type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.1, 0.1, 0.1], **slot_common
+            )
     return terrain

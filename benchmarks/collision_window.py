@@ -1,0 +1,118 @@
+"""ANYmal rough with the terrain's collision window and with the whole terrain colliding, side by side.
+
+    python benchmarks/collision_window.py --num-envs 4096 8192 16384 --out results/collision_window_h100.json
+    python benchmarks/collision_window.py --num-envs 64 --train-iterations 0     # the CPU (Warp CPU device)
+
+Per world count and path, in one process on one device: the colliding geom pairs per world, raw physics
+(``decimation`` bare ``mjw.step`` calls recorded as one graph; at rest, and from the env's own states), the
+env step as train.py runs it (recorded and compiled on CUDA) and env/raw, then training throughput of ASAP
+(``Runner.learn``, captured update) over ``--train-iterations`` iterations. Figures print as JSON lines and
+a table, and go to ``--out`` after every row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import tempfile
+import time
+from typing import Any
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+import tasks  # noqa: E402
+from asap_robotics import bench  # noqa: E402
+from asap_robotics.config import EnvConfig  # noqa: E402
+from asap_robotics.files import write_json  # noqa: E402
+from asap_robotics.rl.runner import Runner  # noqa: E402
+from asap_robotics.sim import resolve_device  # noqa: E402
+
+TASK = "anymal_rough"
+
+
+def whole_terrain(cfg: EnvConfig) -> None:
+    assert cfg.terrain is not None
+    cfg.terrain = dataclasses.replace(cfg.terrain, collision_window=None)
+
+
+def measure(num_envs: int, window: bool, device: str, repeats: int, train_iterations: int) -> dict[str, Any]:
+    start = time.time()
+    env = tasks.make_env(TASK, num_envs, device=device, seed=0, configure=None if window else whole_terrain)
+    row: dict[str, Any] = {
+        "task": TASK,
+        "num_envs": num_envs,
+        "collision_window": window,
+        "pairs_per_world": int(env.sim.wp_model.nxn_geom_pair_filtered.shape[0]),
+        "build_s": round(time.time() - start, 1),
+    }
+    row.update(bench.env_measurements(env, repeats))
+    if train_iterations > 0:
+        with tempfile.TemporaryDirectory() as logs:
+            runner = Runner(
+                env,
+                bench.update_variant_cfg(TASK, bench.TRAIN_VARIANTS["asap"]),
+                log_dir=logs,
+                device=env.device,
+            )
+            row["train_asap"] = bench.training_throughput(runner, 3, train_iterations)
+    row["overflows"] = env.report_overflows()
+    row["wall_s"] = round(time.time() - start, 1)
+    return row
+
+
+def rate(value: float) -> str:
+    """Env steps/s: 3.41M, 156k, or 944 (the CPU's)."""
+    return bench.millions(value) if value >= 1e4 else f"{value:.0f}"
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    """One line per world count and path; throughputs in env steps/s."""
+    columns = (
+        "worlds | window | pairs/world | raw at rest | raw (env states) | env step | env/raw | ASAP training"
+    )
+    lines = [f"| {columns} |", "|---:|---|---:|---:|---:|---:|---:|---:|"]
+    for row in rows:
+        train = row.get("train_asap", {}).get("env_steps_per_s")
+        cells = [
+            str(row["num_envs"]),
+            "on" if row["collision_window"] else "off",
+            str(row["pairs_per_world"]),
+            rate(row["raw_at_rest_env_steps_per_s"]),
+            rate(row["raw_env_steps_per_s"]),
+            rate(row["env_steps_per_s"]),
+            f"{row['env_over_raw']:.2f}",
+            rate(train) if train else "—",
+        ]
+        lines.append(f"| {' | '.join(cells)} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, nargs="+", default=[4096], help="world counts (default 4096)")
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
+    p.add_argument("--repeats", type=int, default=50, help="timed calls per measurement (default 50)")
+    p.add_argument("--train-iterations", type=int, default=10, help="timed training iterations; 0 skips")
+    p.add_argument("--paths", nargs="+", choices=["on", "off"], default=["on", "off"], help="window on/off")
+    p.add_argument("--out", help="JSON file to write")
+    args = p.parse_args(argv)
+    device = resolve_device(args.device)
+    rows: list[dict[str, Any]] = []
+    for num_envs in args.num_envs:
+        for path in args.paths:
+            rows.append(measure(num_envs, path == "on", device, args.repeats, args.train_iterations))
+            print(json.dumps(rows[-1]), flush=True)
+            if args.out:
+                write_json(
+                    args.out, {"device": bench.device_name(device), "rows": rows, "table": table(rows)}
+                )
+    print(f"\ndevice: {bench.device_name(device)}\n\n{table(rows)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
