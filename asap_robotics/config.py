@@ -26,13 +26,13 @@ from typing import TYPE_CHECKING, Any, Literal
 import mujoco
 import torch
 
+from asap_robotics.entity import EntityConfig
 from asap_robotics.sensors import SensorConfig
 from asap_robotics.terrain import TerrainConfig
 
 if TYPE_CHECKING:
-    from asap_robotics.env import Env
+    from asap_robotics.env_view import EnvView
     from asap_robotics.mdp.term import Term
-    from robots.urdf import RobotInfo
 
 
 # Noise ------------------------------------------------------------------------------------------------
@@ -134,12 +134,16 @@ class EventTerm:
 
 @dataclass
 class CurriculumTerm:
-    """A change to the MDP driven by training progress, evaluated once per env step."""
+    """A change to the MDP driven by training progress (frozen in an evaluation env)."""
 
     func: Callable[..., None] | type[Term]
-    """``func(env, **params)``."""
+    """``"step"``: ``func(env, **params)``; ``"episode_end"``: ``func(env, done, **params)``."""
     params: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments for ``func``."""
+    mode: Literal["step", "episode_end"] = "step"
+    """``"step"``: after every env step, on the host (a schedule of the step counter, e.g. a reward
+    weight); ``"episode_end"``: inside the step, for the worlds whose episodes end (``done``), before their
+    reset (e.g. terrain levels by how far the robot walked)."""
 
 
 # Commands and actions are stateful: their configs build the objects that hold the state. -------------
@@ -152,7 +156,7 @@ class CommandConfig:
     resampling_time_range: tuple[float, float] = (math.inf, math.inf)
     """Each world draws a new command after U(range) seconds (and on reset)."""
 
-    def build(self, env: Env, name: str) -> Any:
+    def build(self, env: EnvView, name: str) -> Any:
         raise NotImplementedError
 
 
@@ -163,53 +167,11 @@ class ActionConfig:
     entity: str = "robot"
     """The entity whose joints the action drives."""
 
-    def build(self, env: Env, name: str) -> Any:
+    def build(self, env: EnvView, name: str) -> Any:
         raise NotImplementedError
 
 
 # Scene ------------------------------------------------------------------------------------------------
-
-
-@dataclass
-class EntityConfig:
-    """A named part of the scene: an articulated robot or a free object."""
-
-    joints: tuple[str, ...] = ()
-    """Hinge/slide joints of the entity, in the order observations and actions use."""
-    default_joint_pos: dict[str, float] = field(default_factory=dict)
-    """Reset pose of those joints (missing joints default to 0)."""
-    root_body: str | None = None
-    """The body whose pose is the entity's root pose (the base of a robot, the object itself)."""
-    free_joint: str | None = None
-    """Name of the free joint of a floating entity; ``None`` for a fixed base."""
-    default_root_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Reset position of a floating root, in the world."""
-    default_root_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
-    """Reset orientation of a floating root, in the world."""
-    soft_joint_limit_factor: float = 1.0
-    """Fraction of each joint's range, about its middle, that resets and actions may use."""
-
-    @classmethod
-    def of_robot(cls, info: RobotInfo, **overrides: Any) -> EntityConfig:
-        """A robot's entity from its :class:`robots.RobotInfo`: its actuated joints and default pose, its
-        base body and, for a floating base, its free joint and start pose; ``overrides`` replace fields."""
-        fields: dict[str, Any] = {
-            "joints": info.joint_names,
-            "default_joint_pos": info.default_joint_pos,
-            "root_body": info.base_body,
-        }
-        if info.floating_base:
-            fields.update(
-                free_joint=info.free_joint,
-                default_root_pos=info.default_base_pos,
-                default_root_quat=info.default_base_quat,
-            )
-        return cls(**{**fields, **overrides})
-
-    @classmethod
-    def free_body(cls, body: str, free_joint: str, position: tuple[float, float, float]) -> EntityConfig:
-        """A free object (a cube): its body, its free joint and its start, relative to the env origin."""
-        return cls(root_body=body, free_joint=free_joint, default_root_pos=position)
 
 
 @dataclass
@@ -287,9 +249,7 @@ class EnvConfig:
     """Changes to the MDP with training progress."""
     terrain: TerrainConfig | None = None
     """A procedural terrain (:mod:`asap_robotics.terrain`), generated once by the env: its tiles give each
-    env its origin, and with ``terrain.curriculum`` the env moves envs between difficulty levels."""
-    terrain_curriculum_command: str = "base_velocity"
-    """The velocity command whose commanded distance the terrain curriculum compares the walk with."""
+    env its origin and level; a curriculum term (``mdp.terrain_levels_vel``) moves envs between levels."""
     terrain_max_init_level: int | None = 5
     """Highest starting level of the terrain curriculum (``None``: any level)."""
     sensors: dict[str, SensorConfig] = field(default_factory=dict)

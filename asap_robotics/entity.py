@@ -2,12 +2,59 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
 import mujoco
 import torch
 
 from asap_robotics import rotations as rot
-from asap_robotics.config import EntityConfig
 from asap_robotics.sim import Simulation
+
+if TYPE_CHECKING:
+    from robots.urdf import RobotInfo
+
+
+@dataclass
+class EntityConfig:
+    """A named part of the scene: an articulated robot or a free object."""
+
+    joints: tuple[str, ...] = ()
+    """Hinge/slide joints of the entity, in the order observations and actions use."""
+    default_joint_pos: dict[str, float] = field(default_factory=dict)
+    """Reset pose of those joints (missing joints default to 0)."""
+    root_body: str | None = None
+    """The body whose pose is the entity's root pose (the base of a robot, the object itself)."""
+    free_joint: str | None = None
+    """Name of the free joint of a floating entity; ``None`` for a fixed base."""
+    default_root_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Reset position of a floating root, in the world."""
+    default_root_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    """Reset orientation of a floating root, in the world."""
+    soft_joint_limit_factor: float = 1.0
+    """Fraction of each joint's range, about its middle, that resets and actions may use."""
+
+    @classmethod
+    def of_robot(cls, info: RobotInfo, **overrides: Any) -> EntityConfig:
+        """A robot's entity from its :class:`robots.RobotInfo`: its actuated joints and default pose, its
+        base body and, for a floating base, its free joint and start pose; ``overrides`` replace fields."""
+        fields: dict[str, Any] = {
+            "joints": info.joint_names,
+            "default_joint_pos": info.default_joint_pos,
+            "root_body": info.base_body,
+        }
+        if info.floating_base:
+            fields.update(
+                free_joint=info.free_joint,
+                default_root_pos=info.default_base_pos,
+                default_root_quat=info.default_base_quat,
+            )
+        return cls(**{**fields, **overrides})
+
+    @classmethod
+    def free_body(cls, body: str, free_joint: str, position: tuple[float, float, float]) -> EntityConfig:
+        """A free object (a cube): its body, its free joint and its start, relative to the env origin."""
+        return cls(root_body=body, free_joint=free_joint, default_root_pos=position)
 
 
 class Entity:

@@ -20,11 +20,9 @@ device data. Terms are bound once when the env is built: a function term's param
 
 from __future__ import annotations
 
-import functools
 import importlib.util
 import math
 import sys
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
@@ -34,12 +32,22 @@ from tensordict import TensorDict
 
 from asap_robotics.config import EnvConfig
 from asap_robotics.entity import Entity
+from asap_robotics.managers import (
+    ActionManager,
+    CommandManager,
+    CurriculumManager,
+    EventManager,
+    ObservationManager,
+    RewardManager,
+    TerminationManager,
+)
 from asap_robotics.mdp.term import Term
 from asap_robotics.sim import BUFFER_OVERFLOWS, Simulation, resolve_device
 from asap_robotics.terrain import TerrainCurriculum, generate_terrain
 
 if TYPE_CHECKING:
     from asap_robotics.sensors import Sensor
+    from asap_robotics.terrain.window_refill import WindowRefill
 
 SensorT = TypeVar("SensorT", bound="Sensor")
 
@@ -57,6 +65,7 @@ class Env(VecEnv):
         observation_noise: bool | None = None,
         capture_step: bool | None = None,
         compile_step: bool | None = None,
+        evaluation: bool = False,
     ) -> None:
         """Build the simulation and all terms, run start-up events and reset every world.
 
@@ -72,6 +81,9 @@ class Env(VecEnv):
                 means on for CUDA devices. The replay matches the eager step and, with the compiled step,
                 is faster since the host's kernel launches no longer bound it: 3.41M against 2.87M env
                 steps/s on reach at 4096 worlds on an H100 (``results/bench_reach_h100_4096.json``).
+            evaluation: Freeze every curriculum at its start, as an evaluation wants: the curriculum terms do
+                not run (the reward weights stay the config's, also after ``load_state_dict``) and episodes
+                do not move envs between terrain levels.
             compile_step: Run the torch part of the step (actions, terms, resets, observations) through
                 ``torch.compile``, which fuses its ~200 small kernels into a few; the Warp calls stay as
                 they are. ``None`` means on for CUDA devices where Triton is installed. The first step
@@ -102,6 +114,7 @@ class Env(VecEnv):
             nconmax=cfg.sim.nconmax,
             njmax=cfg.sim.njmax,
             randomized_fields=randomized,
+            collision_window=self._collision_window(model),
         )
         self.env_origins = torch.zeros(num_envs, 3, device=self.device)
         """World position of each env's origin: zeros, unless a terrain places the envs on its tiles."""
@@ -112,7 +125,10 @@ class Env(VecEnv):
             self.terrain_levels = TerrainCurriculum(origins, num_envs, max_init_level=max_level)
             # One tensor: the curriculum updates the origins in place, the entities read them.
             self.env_origins = self.terrain_levels.env_origins
-        self.terrain_curriculum_active = self.terrain is not None and self.terrain.config.curriculum
+        self.evaluation = evaluation
+        self.terrain_curriculum_active = (
+            self.terrain is not None and self.terrain.config.curriculum and not evaluation
+        )
         """Whether ending episodes move envs between terrain levels (evaluation and tests freeze them)."""
         self.entities = {
             name: Entity(name, ecfg, self.sim, self.env_origins) for name, ecfg in cfg.entities.items()
@@ -125,54 +141,33 @@ class Env(VecEnv):
         self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.common_step_counter = 0
 
-        # Actions: the policy output is the concatenation of the terms' inputs.
-        self.action_terms = {name: acfg.build(self, name) for name, acfg in cfg.actions.items()}
-        self.action_slices: dict[str, slice] = {}
-        start = 0
-        for name, term in self.action_terms.items():
-            self.action_slices[name] = slice(start, start + term.dim)
-            start += term.dim
-        self.num_actions = start
-        self.action = torch.zeros(num_envs, self.num_actions, device=self.device)
-        self.prev_action = torch.zeros_like(self.action)
-
-        self.commands = {name: ccfg.build(self, name) for name, ccfg in cfg.commands.items()}
+        # The term pipelines. Class terms are built here, in this order, and reset with the episodes.
+        self._stateful_terms: list[Term] = []
+        self.action_manager = ActionManager(self, cfg.actions, num_envs, self.device)
+        self.num_actions = self.action_manager.num_actions
+        self.action = self.action_manager.action
+        """(num_envs, num_actions) this step's policy output (the action manager's buffer)."""
+        self.prev_action = self.action_manager.prev_action
+        self.command_manager = CommandManager(self, cfg.commands)
+        self.commands = self.command_manager.terms
+        """The command terms by name (what terms read as ``env.commands[name]``)."""
         self.sensors = {name: scfg.build(self, name) for name, scfg in cfg.sensors.items()}
         self._sensors_after_physics = [s for s in self.sensors.values() if s.phase == "after_physics"]
         self._sensors_before_observations = [
             s for s in self.sensors.values() if s.phase == "before_observations"
         ]
-        self.reward_weights = {name: term.weight for name, term in cfg.rewards.items()}
+        self.observation_manager = ObservationManager(
+            self, cfg.observations, self.observation_noise, self._stateful_terms
+        )
+        self.reward_manager = RewardManager(self, cfg.rewards, self.step_dt, num_envs, self._stateful_terms)
+        self.initial_reward_weights = self.reward_manager.initial_weights
+        """The reward terms' weights as the task's config gives them."""
+        self.reward_weights = self.reward_manager.weights
+        """Their current weights, which a curriculum term may change."""
+        self.termination_manager = TerminationManager(self, cfg.terminations, self._stateful_terms)
+        self.event_manager = EventManager(self, cfg.events, num_envs, self._stateful_terms)
+        self.curriculum_manager = CurriculumManager(self, cfg.curriculum, evaluation, self._stateful_terms)
 
-        # Terms, bound once: the step calls each as term(env) (events: term(env, mask)).
-        self._stateful_terms: list[Term] = []
-        self._observation_terms = {
-            group_name: {name: self._bind(term.func, term.params) for name, term in group.terms.items()}
-            for group_name, group in cfg.observations.items()
-        }
-        self._reward_terms = {name: self._bind(t.func, t.params) for name, t in cfg.rewards.items()}
-        self._termination_terms = {name: self._bind(t.func, t.params) for name, t in cfg.terminations.items()}
-        self._event_terms = {name: self._bind(e.func, e.params) for name, e in cfg.events.items()}
-        # Interval events: each world waits U(range) seconds between firings.
-        self._interval_ranges: dict[str, tuple[float, float]] = {}
-        for name, event in cfg.events.items():
-            if event.mode == "interval":
-                if event.interval_range_s is None:
-                    raise ValueError(f"interval event {name!r} needs interval_range_s")
-                self._interval_ranges[name] = event.interval_range_s
-        self._interval_time_left = {
-            name: torch.zeros(num_envs, device=self.device) for name in self._interval_ranges
-        }
-
-        # Episode statistics, accumulated on the device and reported every log_interval_steps.
-        # One tensor per statistic, a column per term: the step touches each with a few kernels, not a few
-        # per term.
-        self._episode_sums = torch.zeros(num_envs, len(cfg.rewards), device=self.device)
-        self.episode_sums = {name: self._episode_sums[:, i] for i, name in enumerate(cfg.rewards)}
-        self._finished = torch.zeros((), device=self.device)
-        self._finished_reward = torch.zeros(len(cfg.rewards), device=self.device)
-        self._termination_names = ["non_finite", *cfg.terminations]
-        self._finished_by = torch.zeros(len(self._termination_names), device=self.device)
         self.non_finite_resets = torch.zeros((), dtype=torch.long, device=self.device)
         """Worlds reset because their state blew up, since the env was built."""
         self._non_finite_resets_logged = torch.zeros_like(self.non_finite_resets)
@@ -193,12 +188,8 @@ class Env(VecEnv):
         self._overflow_steps_checked = torch.zeros_like(self._overflow_steps)
 
         all_worlds = torch.ones(num_envs, dtype=torch.bool, device=self.device)
-        for name, event in cfg.events.items():
-            if event.mode == "startup":
-                self._event_terms[name](self, all_worlds)
-        if any(event.mode == "startup" and event.model_fields for event in cfg.events.values()):
+        if self.event_manager.startup(all_worlds):
             self.sim.recompute_constants()
-        self._last_terms: dict[str, torch.Tensor] = {}
         self._start_every_episode()
         self._flush_log()  # the first reset ends no episode
 
@@ -208,7 +199,7 @@ class Env(VecEnv):
         self._reward = torch.zeros(num_envs, device=self.device)
         self._dones = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         self._time_outs = torch.zeros_like(self._dones)
-        self.obs = self._compute_observations()
+        self.obs = self.observation_manager.compute(num_envs, self.device)
         # The step writes the observation buffers through this plain dict (torch.compile traces it;
         # a TensorDict it would not).
         self._obs_buffers = {name: self.obs[name] for name in cfg.observations}
@@ -226,6 +217,21 @@ class Env(VecEnv):
         self._run_step_core = (
             torch.compile(self._step_core, dynamic=False) if compile_step else self._step_core
         )
+
+    def _collision_window(self, model: Any) -> WindowRefill | None:
+        """The terrain's collision window around the robot's floating root, if the terrain has one."""
+        if self.terrain is None or self.terrain.config.collision_window is None:
+            return None
+        free_joint = self.cfg.entities["robot"].free_joint
+        if free_joint is None:
+            raise ValueError(
+                "a terrain's collision window follows the robot's floating root, and this robot has none; "
+                "set TerrainConfig.collision_window = None"
+            )
+        from asap_robotics.terrain.window_refill import WindowRefill
+
+        address = int(model.jnt_qposadr[model.joint(free_joint).id])
+        return WindowRefill(self.terrain.collision_window_layout(model), root_qpos_address=address)
 
     # rsl-rl VecEnv -----------------------------------------------------------------------------------
 
@@ -251,8 +257,7 @@ class Env(VecEnv):
 
         # Host-side progress: the step counter and the curriculum it drives stay out of the graph.
         self.common_step_counter += 1
-        for term in self.cfg.curriculum.values():
-            term.func(self, **term.params)
+        self.curriculum_manager.after_step()
         extras: dict[str, Any] = {"time_outs": self._time_outs.clone()}
         if self.common_step_counter % self.cfg.log_interval_steps == 0:
             extras["log"] = self._flush_log()
@@ -334,12 +339,8 @@ class Env(VecEnv):
 
     def _step_core(self) -> None:
         """Everything of a step that runs on the device, reading ``_actions_in``, writing the buffers."""
-        self.prev_action.copy_(self.action)
-        self.action.copy_(self._actions_in)
-        for name, term in self.action_terms.items():
-            term.process(self.action[:, self.action_slices[name]])
-        for term in self.action_terms.values():
-            term.apply()
+        self.action_manager.process(self._actions_in)
+        self.action_manager.apply()
         self.sim.step()
         self.episode_length_buf += 1
         # MuJoCo-Warp's overflow mask is sticky: count this step's overflows, then clear it for the next.
@@ -355,42 +356,30 @@ class Env(VecEnv):
             -1
         )
         non_finite = ~bounded
-        terminated, time_outs = self._compute_terminations(non_finite)
-        self._reward.copy_(torch.where(non_finite, 0.0, self._compute_rewards()))
+        terminated, time_outs = self.termination_manager.compute(non_finite)
+        self._reward.copy_(torch.where(non_finite, 0.0, self.reward_manager.compute()))
         self._dones.copy_(terminated | time_outs)
         self._time_outs.copy_(time_outs)
         self.non_finite_resets += non_finite.sum()
         # Measured, like the rewards, on the state the step's action led to, before the resets.
-        for command in self.commands.values():
-            command.update_metrics()
+        self.command_manager.update_metrics()
 
-        # The terrain curriculum judges the walk before the reset erases it.
-        self._update_terrain_levels(self._dones)
+        # Episode-end curriculum terms (terrain levels) judge the episode before the reset erases it.
+        self.curriculum_manager.episodes_end(self._dones)
         # ``_reset`` spelled out: torch.compile splits its graph at each Warp call in every frame on the
         # stack, so a Warp call from a nested method cuts the compiled step into more, unfused pieces.
         self.sim.reset(self._dones)
         self._start_episodes(self._dones)
         if self.cfg.refresh_frames_after_reset:
             self.sim.kinematics()
-        for command in self.commands.values():
-            command.step(self.step_dt)
-        self._apply_interval_events()
+        self.command_manager.step(self.step_dt)
+        self.event_manager.apply_intervals(self.step_dt)
         for sensor in self._sensors_before_observations:
             sensor.update(self.step_dt)
         for name in self.cfg.observations:
-            self._obs_buffers[name].copy_(self._compute_group(name))
+            self._obs_buffers[name].copy_(self.observation_manager.compute_group(name))
         outputs = [*self._obs_buffers.values(), self._reward.unsqueeze(-1)]
         self._non_finite_output_steps += torch.stack([~torch.isfinite(x).all() for x in outputs])
-
-    def _update_terrain_levels(self, done: torch.Tensor) -> None:
-        """Isaac Lab's ``terrain_levels_vel``: promote the envs that walked past half a tile, demote those
-        that walked less than half their commanded distance, where ``done``."""
-        if self.terrain_levels is None or not self.terrain_curriculum_active:
-            return
-        walked = (self.robot.root_pos_w[:, :2] - self.env_origins[:, :2]).norm(dim=-1)
-        command = self.commands[self.cfg.terrain_curriculum_command].command
-        commanded = command[:, :2].norm(dim=-1) * self.max_episode_length_s
-        self.terrain_levels.update(walked, commanded, done)
 
     # Resume support ----------------------------------------------------------------------------------
 
@@ -403,14 +392,16 @@ class Env(VecEnv):
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.common_step_counter = int(state["common_step_counter"])
+        """Continue from a checkpoint's counters; an evaluation env keeps a fresh env's step counter (its
+        curriculum is frozen at the start)."""
+        if not self.evaluation:
+            self.common_step_counter = int(state["common_step_counter"])
         levels = state.get("terrain_levels")
         # Levels belong to the env count they were reached with: an evaluation env of another size keeps
         # its fresh ones.
         if self.terrain_levels is not None and levels is not None and len(levels) == self.num_envs:
             self.terrain_levels.load_state_dict({"levels": levels})
-        for term in self.cfg.curriculum.values():
-            term.func(self, **term.params)
+        self.curriculum_manager.after_step()
 
     def sensor(self, name: str, kind: type[SensorT]) -> SensorT:
         """The sensor ``name``, which the calling term needs to be a ``kind`` (e.g. contacts, for forces)."""
@@ -454,62 +445,7 @@ class Env(VecEnv):
         self.terrain_curriculum_active = False
         self._start_every_episode()
 
-    # Pipelines ---------------------------------------------------------------------------------------
-
-    def _bind(self, func: Callable[..., Any], params: dict[str, Any]) -> Callable[..., Any]:
-        """A term's callable: a class term built here (and reset with the episodes), a function with its
-        parameters bound."""
-        if isinstance(func, type):
-            if not issubclass(func, Term):
-                raise TypeError(f"a class used as a term must subclass asap_robotics.mdp.Term, got {func}")
-            term = func(self, **params)
-            self._stateful_terms.append(term)
-            return term
-        return functools.partial(func, **params)
-
-    def _compute_terminations(self, non_finite: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        terminated = non_finite.clone()
-        time_outs = torch.zeros_like(non_finite)
-        self._last_terms = {"non_finite": non_finite}
-        for name, term in self.cfg.terminations.items():
-            hit = self._termination_terms[name](self)
-            self._last_terms[name] = hit
-            if term.time_out:
-                time_outs |= hit
-            else:
-                terminated |= hit
-        # A step that both terminates and times out is a terminal step: no bootstrapping through it.
-        return terminated, time_outs & ~terminated
-
-    def _compute_rewards(self) -> torch.Tensor:
-        total = torch.zeros(self.num_envs, device=self.device)
-        for name in self.cfg.rewards:
-            weight = self.reward_weights[name]
-            if weight == 0.0:
-                continue
-            value = self._reward_terms[name](self) * (weight * self.step_dt)
-            self.episode_sums[name] += value
-            total += value
-        return total
-
-    def _compute_observations(self) -> TensorDict:
-        groups = {name: self._compute_group(name) for name in self.cfg.observations}
-        return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
-
-    def _compute_group(self, group_name: str) -> torch.Tensor:
-        group = self.cfg.observations[group_name]
-        noisy = group.enable_corruption and self.observation_noise
-        parts = []
-        for name, term in group.terms.items():
-            x = self._observation_terms[group_name][name](self)
-            if noisy and term.noise is not None:
-                x = term.noise(x)
-            if term.clip is not None:
-                x = x.clamp(*term.clip)
-            if term.scale is not None:
-                x = x * term.scale
-            parts.append(x)
-        return torch.cat(parts, dim=-1)
+    # Episodes ----------------------------------------------------------------------------------------
 
     def _reset(self, mask: torch.Tensor, refresh_frames: bool = True) -> None:
         """Start a new episode in the worlds where ``mask`` is true.
@@ -531,67 +467,31 @@ class Env(VecEnv):
 
     def _start_episodes(self, mask: torch.Tensor) -> None:
         """The torch side of a reset, after the simulation's: records, initial states, commands, timers."""
-        self._record_finished(mask)
+        self.reward_manager.record_finished(mask)
+        self.termination_manager.record_finished(mask)
         for entity in self.entities.values():
             entity.reset(mask)
-        for name, event in self.cfg.events.items():
-            if event.mode == "reset":
-                self._event_terms[name](self, mask)
-        for term in self.action_terms.values():
-            term.reset(mask)
+        self.event_manager.reset(mask)
+        self.action_manager.reset(mask)
         for term in self._stateful_terms:
             term.reset(mask)
         for sensor in self.sensors.values():
             sensor.reset(mask)
-        keep = (~mask).unsqueeze(-1)
-        self.action *= keep
-        self.prev_action *= keep
-        for command in self.commands.values():
-            command.reset(mask)
-        for name in self._interval_ranges:
-            self._restart_interval(name, mask)
+        self.action_manager.clear(mask)
+        self.command_manager.reset(mask)
+        self.event_manager.restart_intervals(mask)
         self.episode_length_buf.masked_fill_(mask, 0)
 
-    def _apply_interval_events(self) -> None:
-        for name in self._interval_ranges:
-            left = self._interval_time_left[name]
-            left -= self.step_dt
-            fire = left <= 0.0
-            self._event_terms[name](self, fire)
-            self._restart_interval(name, fire)
-
-    def _restart_interval(self, name: str, mask: torch.Tensor) -> None:
-        """Draw a new waiting time for the interval event ``name`` in the worlds where ``mask``."""
-        low, high = self._interval_ranges[name]
-        left = self._interval_time_left[name]
-        left.copy_(torch.where(mask, torch.rand_like(left) * (high - low) + low, left))
-
     # Logging -----------------------------------------------------------------------------------------
-
-    def _record_finished(self, mask: torch.Tensor) -> None:
-        done = mask.float().unsqueeze(-1)
-        self._finished += done.sum()
-        self._finished_reward += (self._episode_sums * done).sum(0)
-        self._episode_sums.mul_(1.0 - done)
-        if self._last_terms:  # empty before the first step
-            hits = torch.stack([self._last_terms[name] for name in self._termination_names], dim=-1)
-            self._finished_by += (hits & mask.unsqueeze(-1)).sum(0)
 
     def _flush_log(self) -> dict[str, torch.Tensor]:
         """Means over the episodes that finished since the last flush (NaN where none did); ``Sim/*`` are
         counts of faults since the last flush."""
-        count = self._finished
-        nan = torch.full((), float("nan"), device=self.device)
-        log: dict[str, torch.Tensor] = {}
-        reward_means = self._finished_reward / (count.clamp(min=1.0) * self.max_episode_length_s)
-        for name, mean in zip(self.cfg.rewards, reward_means, strict=True):
-            log[f"Episode_Reward/{name}"] = torch.where(count > 0, mean, nan)
-        termination_rates = self._finished_by / count.clamp(min=1.0)
-        for name, rate in zip(self._termination_names, termination_rates, strict=True):
-            log[f"Episode_Termination/{name}"] = torch.where(count > 0, rate, nan)
-        for cname, command in self.commands.items():
-            for mname, value in command.metrics.items():
-                log[f"Metrics/{cname}/{mname}"] = value.mean()
+        log = {
+            **self.reward_manager.log(self.max_episode_length_s),
+            **self.termination_manager.log(),
+            **self.command_manager.log(),
+        }
         # Fault counters as counts since the previous flush (one rollout in training), so that the
         # per-iteration log shows when they happen.
         if self.terrain_levels is not None:
@@ -600,6 +500,4 @@ class Env(VecEnv):
         self._non_finite_resets_logged.copy_(self.non_finite_resets)
         log["Sim/contact_overflows"] = (self._overflow_steps - self._overflow_steps_logged).sum().float()
         self._overflow_steps_logged.copy_(self._overflow_steps)
-        for tensor in (self._finished, self._finished_reward, self._finished_by):
-            tensor.zero_()
         return log

@@ -86,7 +86,7 @@ class PickAndLift:
         default = robot.default_joint_pos[:, :7].cpu().numpy()
         q_now = robot.joint_pos.cpu().numpy()
         cube_pos = cube.root_pos_w.cpu().numpy()
-        scale = env.action_terms["arm"].cfg.scale
+        scale = env.action_manager.terms["arm"].cfg.scale
         waypoints = []
         for world in range(env.num_envs):
             above = cube_pos[world] + [0.0, 0.0, self.hover]

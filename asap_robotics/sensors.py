@@ -33,7 +33,7 @@ from mujoco_warp._src.types import vec6  # the ray casts' geom-group mask (not r
 from asap_robotics import rotations as rot
 
 if TYPE_CHECKING:
-    from asap_robotics.env import Env
+    from asap_robotics.env_view import EnvView
 
 Phase = Literal["after_physics", "before_observations"]
 
@@ -42,7 +42,7 @@ Phase = Literal["after_physics", "before_observations"]
 class SensorConfig:
     """Base of sensor configs; subclasses name the class they build in ``build``."""
 
-    def build(self, env: Env, name: str) -> Sensor:
+    def build(self, env: EnvView, name: str) -> Sensor:
         raise NotImplementedError
 
 
@@ -91,7 +91,7 @@ class ContactSensorConfig(SensorConfig):
     track_air_time: bool = False
     """Keep Isaac Lab's ``current_air_time``, ``last_air_time`` and contact times."""
 
-    def build(self, env: Env, name: str) -> ContactSensor:
+    def build(self, env: EnvView, name: str) -> ContactSensor:
         return ContactSensor(self, env)
 
 
@@ -106,7 +106,7 @@ class ContactSensor(Sensor):
 
     phase: Phase = "after_physics"
 
-    def __init__(self, cfg: ContactSensorConfig, env: Env) -> None:
+    def __init__(self, cfg: ContactSensorConfig, env: EnvView) -> None:
         self.cfg = cfg
         self.env = env
         m = env.sim.mj_model
@@ -184,7 +184,7 @@ class HeightScanConfig(SensorConfig):
     miss_depth: float = 100.0
     """A ray that hits nothing reads as a hit this far below its start."""
 
-    def build(self, env: Env, name: str) -> HeightScan:
+    def build(self, env: EnvView, name: str) -> HeightScan:
         return HeightScan(self, env)
 
 
@@ -197,7 +197,7 @@ class HeightScan(Sensor):
 
     phase: Phase = "before_observations"
 
-    def __init__(self, cfg: HeightScanConfig, env: Env) -> None:
+    def __init__(self, cfg: HeightScanConfig, env: EnvView) -> None:
         self.cfg = cfg
         self.env = env
         self.entity = env.entities[cfg.entity]

@@ -20,7 +20,7 @@ from asap_robotics.config import EnvConfig
 from asap_robotics.env import Env
 from asap_robotics.render import Camera
 from asap_robotics.rl.config import AgentConfig
-from robots import allegro, anymal_c
+from robots import allegro, anymal_c, franka
 
 
 @dataclass(frozen=True)
@@ -76,7 +76,7 @@ class Task:
         return self.action_labels[dim] if dim < len(self.action_labels) else f"action {dim}"
 
 
-FRANKA_ARM_LABELS = tuple(f"panda_joint{i}" for i in range(1, 8))
+FRANKA_ARM_LABELS = franka.ARM_JOINTS
 ALLEGRO_NAMES = allegro.ISAAC_LAB_NAMES
 ANYMAL_JOINTS = anymal_c.JOINTS
 
@@ -157,6 +157,7 @@ def make_env(
     capture_step: bool | None = None,
     compile_step: bool | None = None,
     configure: Callable[[EnvConfig], None] | None = None,
+    evaluation: bool = False,
 ) -> Env:
     """Build the env of a registered task.
 
@@ -171,6 +172,7 @@ def make_env(
         compile_step: ``torch.compile`` the step's torch part (default: on CUDA with Triton).
         configure: Edits the task's env config in place before the env is built (e.g. train.py sets the
             log interval to the rollout length; tests shrink buffers).
+        evaluation: Every curriculum frozen at its start (see :class:`Env`).
     """
     spec = get(task)
     cfg = spec.env_config(play=play)
@@ -185,4 +187,5 @@ def make_env(
         observation_noise=observation_noise,
         capture_step=capture_step,
         compile_step=compile_step,
+        evaluation=evaluation,
     )

@@ -59,8 +59,8 @@ from asap_robotics.config import (
 )
 from asap_robotics.rl.config import AgentConfig, PolicyConfig, PPOConfig
 from asap_robotics.scene import add_free_box, add_ground, add_lights
+from robots.franka import ARM_JOINTS
 
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 CUBE_EDGE = 0.048
 """Isaac Lab's DexCube (6 cm) at its lift scale of 0.8."""

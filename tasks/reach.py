@@ -36,8 +36,7 @@ from asap_robotics.config import (
 )
 from asap_robotics.rl.config import AgentConfig, PolicyConfig, PPOConfig
 from asap_robotics.scene import add_ground, add_lights
-
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+from robots.franka import ARM_JOINTS
 
 
 def scene() -> mujoco.MjModel:

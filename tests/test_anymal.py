@@ -195,7 +195,7 @@ def test_a_thigh_on_the_ground_is_penalized() -> None:
     touching = int((thighs.force.norm(dim=-1) > 1.0).sum())
     assert touching >= 1
     assert float(mdp.undesired_contacts(env, "thigh_contact", threshold=1.0)) == touching
-    assert env.episode_sums["undesired_contacts"][0] < 0.0
+    assert env.reward_manager.episode_sums["undesired_contacts"][0] < 0.0
 
 
 def test_the_base_on_the_ground_ends_the_episode() -> None:
@@ -213,7 +213,7 @@ def test_the_base_on_the_ground_ends_the_episode() -> None:
         if dones.any():
             break
     assert dones.tolist() == [True, False]
-    assert not extras["time_outs"][0] and bool(env._last_terms["base_contact"][0])
+    assert not extras["time_outs"][0] and bool(env.termination_manager.last["base_contact"][0])
 
 
 def test_the_curriculum_promotes_and_demotes_by_the_rule() -> None:

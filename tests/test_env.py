@@ -14,6 +14,7 @@ import tasks
 from asap_robotics import mdp
 from asap_robotics.config import EnvConfig, EventTerm, ObservationTerm
 from asap_robotics.env import Env
+from asap_robotics.env_view import EnvView
 from asap_robotics.mdp import Term
 from asap_robotics.sim import resolve_device
 
@@ -220,13 +221,13 @@ def _state_tensors(env: Env) -> dict[str, torch.Tensor]:
         "dones": env._dones,
         "time_outs": env._time_outs,
         **{f"obs/{k}": v for k, v in env.obs.items()},
-        **{f"episode_sum/{k}": v for k, v in env.episode_sums.items()},
-        **{f"interval/{k}": v for k, v in env._interval_time_left.items()},
+        **{f"episode_sum/{k}": v for k, v in env.reward_manager.episode_sums.items()},
+        **{f"interval/{k}": v for k, v in env.event_manager.time_left.items()},
     }
     for name, command in env.commands.items():
         state[f"command/{name}"] = command.command
         state[f"command/{name}/time_left"] = command.time_left
-    for name, term in env.action_terms.items():
+    for name, term in env.action_manager.terms.items():
         state[f"action/{name}"] = term.processed
     return state
 
@@ -313,14 +314,14 @@ class CountingTerm(Term):
 
     built = 0
 
-    def __init__(self, env: Env, offset: float) -> None:
+    def __init__(self, env: EnvView, offset: float) -> None:
         super().__init__(env)
         CountingTerm.built += 1
         self.offset = offset
         self.resets = torch.zeros(env.num_envs, dtype=torch.long)
         self.calls = 0
 
-    def __call__(self, env: Env) -> torch.Tensor:
+    def __call__(self, env: EnvView) -> torch.Tensor:
         self.calls += 1
         return torch.full((env.num_envs, 1), self.offset)
 
@@ -335,7 +336,7 @@ def test_class_terms_are_built_once_and_reset_with_the_episodes() -> None:
         cfg.observations["critic"].terms["counter"] = ObservationTerm(CountingTerm, params={"offset": 2.5})
 
     env = tasks.make_env("reach", num_envs=2, device="cpu", configure=with_class_term)
-    term = env._observation_terms["critic"]["counter"]
+    term = env.observation_manager.term("critic", "counter")
     assert CountingTerm.built == 1 and isinstance(term, CountingTerm)
     assert term.resets.tolist() == [1, 1]  # the first reset starts every episode
     for _ in range(3):

@@ -45,7 +45,7 @@ def test_layout_matches_isaac_lab_lift() -> None:
 
 def test_binary_gripper_closes_on_negative_actions() -> None:
     env = lift_env(2)
-    fingers = env.action_terms["gripper"].actuator_ids
+    fingers = env.action_manager.terms["gripper"].actuator_ids
     action = OPEN_HOLD.expand(2, -1).clone()
     action[0, 7] = -0.3
     env.step(action)
@@ -74,11 +74,11 @@ def test_scripted_grasp_lifts_the_cube_and_the_lifted_reward_turns_on() -> None:
         assert not dones.any()
         if step == lift_starts - 1:
             assert (cube.root_pos_w[:, 2] < 0.03).all()  # still on the table, closed on it
-            assert (env.episode_sums["lifting_object"] == 0.0).all()
+            assert (env.reward_manager.episode_sums["lifting_object"] == 0.0).all()
     assert (cube.root_pos_w[:, 2] > 0.15).all(), cube.root_pos_w
     assert torch.equal(mdp.object_is_lifted(env, 0.04), torch.ones(4))
-    assert (env.episode_sums["lifting_object"] > 0.0).all()
-    assert (env.episode_sums["object_goal_tracking"] > 0.0).all()
+    assert (env.reward_manager.episode_sums["lifting_object"] > 0.0).all()
+    assert (env.reward_manager.episode_sums["object_goal_tracking"] > 0.0).all()
 
 
 def test_cube_pushed_off_the_table_ends_the_episode() -> None:
@@ -93,7 +93,7 @@ def test_cube_pushed_off_the_table_ends_the_episode() -> None:
         if dones[0]:
             break
     assert dones[0] and not extras["time_outs"][0]
-    assert bool(env._last_terms["object_dropping"][0])
+    assert bool(env.termination_manager.last["object_dropping"][0])
     assert not dones[1]
 
 

@@ -18,7 +18,7 @@ def repose_env(num_envs: int = 4, seed: int = 0) -> Env:
 
 def hold_default(env: Env) -> torch.Tensor:
     """The action whose EMA target is the default pose (a ∈ [−1, 1] spans the joint limits)."""
-    term = env.action_terms["joint_pos"]
+    term = env.action_manager.terms["joint_pos"]
     return 2.0 * (env.robot.default_joint_pos - term.low) / (term.high - term.low) - 1.0
 
 
@@ -80,7 +80,10 @@ def test_reaching_the_goal_counts_a_success_and_draws_a_new_goal() -> None:
     assert command.metrics["consecutive_success"].tolist() == [1.0, 0.0]
     assert not torch.allclose(command.command[0, 3:], goal[0])  # a new goal for world 0
     assert torch.equal(command.command[1, 3:], goal[1])
-    assert env.episode_sums["success_bonus"][0] > 0.0 and env.episode_sums["success_bonus"][1] == 0.0
+    assert (
+        env.reward_manager.episode_sums["success_bonus"][0] > 0.0
+        and env.reward_manager.episode_sums["success_bonus"][1] == 0.0
+    )
     assert rot.quat_error_magnitude(command.command[:1, 3:], goal[:1]) > 0.0
 
 
@@ -93,7 +96,7 @@ def test_fifty_goals_end_the_episode() -> None:
     assert env.commands["object_pose"].metrics["consecutive_success"][0] == 50
     _, _, dones, extras = env.step(hold_default(env))
     assert dones[0] and not extras["time_outs"][0]
-    assert bool(env._last_terms["max_consecutive_success"][0])
+    assert bool(env.termination_manager.last["max_consecutive_success"][0])
     assert env.commands["object_pose"].metrics["consecutive_success"][0] == 0  # a new episode
 
 
@@ -108,13 +111,13 @@ def test_cube_out_of_reach_ends_the_episode() -> None:
     env.sim.kinematics()
     _, _, dones, extras = env.step(hold_default(env))
     assert dones.tolist() == [True, False] and not extras["time_outs"][0]
-    assert bool(env._last_terms["object_out_of_reach"][0])
+    assert bool(env.termination_manager.last["object_out_of_reach"][0])
 
 
 def test_ema_action_converges_at_the_rate_alpha_gives() -> None:
     # Curling the fingers flings the cube; without the terminations no reset restarts the filter.
     env = tasks.make_env("repose", num_envs=2, device="cpu", configure=lambda cfg: cfg.terminations.clear())
-    term = env.action_terms["joint_pos"]
+    term = env.action_manager.terms["joint_pos"]
     start = term.previous.clone()
     action = torch.full((2, 16), 0.5)
     target = term.low + 0.75 * (term.high - term.low)  # a = 0.5 is three quarters up the range
@@ -127,7 +130,7 @@ def test_ema_action_converges_at_the_rate_alpha_gives() -> None:
 
 def test_ema_restarts_at_the_joint_positions_on_reset() -> None:
     env = repose_env(2)
-    term = env.action_terms["joint_pos"]
+    term = env.action_manager.terms["joint_pos"]
     for _ in range(5):
         env.step(torch.ones(2, 16))
     env._reset(torch.tensor([True, False]))

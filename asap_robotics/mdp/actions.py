@@ -17,7 +17,7 @@ from asap_robotics.config import ActionConfig
 
 if TYPE_CHECKING:
     from asap_robotics.entity import Entity
-    from asap_robotics.env import Env
+    from asap_robotics.env_view import EnvView
 
 __all__ = [
     "ActionTerm",
@@ -42,7 +42,7 @@ class ActionTerm:
     processed: torch.Tensor
     """(num_envs, num driven joints) the targets of the last ``process``."""
 
-    def __init__(self, cfg: ActionConfig, env: Env, joints: tuple[str, ...]) -> None:
+    def __init__(self, cfg: ActionConfig, env: EnvView, joints: tuple[str, ...]) -> None:
         """Resolve the driven ``joints`` (empty: every actuated joint of the entity) to actuators, once."""
         self.cfg = cfg
         self.env = env
@@ -88,14 +88,14 @@ class JointPositionActionConfig(ActionConfig):
     use_default_offset: bool = True
     """Add the entity's default joint position, so that a zero action holds the default pose."""
 
-    def build(self, env: Env, name: str) -> JointPositionAction:
+    def build(self, env: EnvView, name: str) -> JointPositionAction:
         return JointPositionAction(self, env)
 
 
 class JointPositionAction(ActionTerm):
     cfg: JointPositionActionConfig
 
-    def __init__(self, cfg: JointPositionActionConfig, env: Env) -> None:
+    def __init__(self, cfg: JointPositionActionConfig, env: EnvView) -> None:
         super().__init__(cfg, env, cfg.joints)
         self.dim = len(self.joint_names)
 
@@ -117,7 +117,7 @@ class BinaryJointPositionActionConfig(ActionConfig):
     close_position: float = 0.0
     """Target of every driven joint while closed."""
 
-    def build(self, env: Env, name: str) -> BinaryJointPositionAction:
+    def build(self, env: EnvView, name: str) -> BinaryJointPositionAction:
         return BinaryJointPositionAction(self, env)
 
 
@@ -126,7 +126,7 @@ class BinaryJointPositionAction(ActionTerm):
 
     cfg: BinaryJointPositionActionConfig
 
-    def __init__(self, cfg: BinaryJointPositionActionConfig, env: Env) -> None:
+    def __init__(self, cfg: BinaryJointPositionActionConfig, env: EnvView) -> None:
         super().__init__(cfg, env, cfg.joints)
         self.dim = 1
 
@@ -149,7 +149,7 @@ class EMAJointPositionToLimitsActionConfig(ActionConfig):
     alpha: float = 1.0
     """Weight of the new target: applied = α·new + (1 − α)·previous applied (1 = no smoothing)."""
 
-    def build(self, env: Env, name: str) -> EMAJointPositionToLimitsAction:
+    def build(self, env: EnvView, name: str) -> EMAJointPositionToLimitsAction:
         return EMAJointPositionToLimitsAction(self, env)
 
 
@@ -158,7 +158,7 @@ class EMAJointPositionToLimitsAction(ActionTerm):
 
     cfg: EMAJointPositionToLimitsActionConfig
 
-    def __init__(self, cfg: EMAJointPositionToLimitsActionConfig, env: Env) -> None:
+    def __init__(self, cfg: EMAJointPositionToLimitsActionConfig, env: EnvView) -> None:
         if not 0.0 < cfg.alpha <= 1.0:
             raise ValueError(f"alpha must be in (0, 1], got {cfg.alpha}")
         super().__init__(cfg, env, cfg.joints)

@@ -16,7 +16,7 @@ from asap_robotics import rotations as rot
 from asap_robotics.config import CommandConfig
 
 if TYPE_CHECKING:
-    from asap_robotics.env import Env
+    from asap_robotics.env_view import EnvView
 
 __all__ = [
     "Command",
@@ -39,7 +39,7 @@ class Command:
     command: torch.Tensor
     """``(num_envs, dim)``: what the policy observes."""
 
-    def __init__(self, cfg: CommandConfig, env: Env) -> None:
+    def __init__(self, cfg: CommandConfig, env: EnvView) -> None:
         self.cfg = cfg
         self.env = env
         self.time_left = torch.zeros(env.num_envs, device=env.device)
@@ -87,7 +87,7 @@ class UniformPoseCommandConfig(CommandConfig):
     yaw: tuple[float, float] = (0.0, 0.0)
     """Range of the target yaw (rad)."""
 
-    def build(self, env: Env, name: str) -> UniformPoseCommand:
+    def build(self, env: EnvView, name: str) -> UniformPoseCommand:
         return UniformPoseCommand(self, env)
 
 
@@ -96,7 +96,7 @@ class UniformPoseCommand(Command):
 
     cfg: UniformPoseCommandConfig
 
-    def __init__(self, cfg: UniformPoseCommandConfig, env: Env) -> None:
+    def __init__(self, cfg: UniformPoseCommandConfig, env: EnvView) -> None:
         super().__init__(cfg, env)
         self.entity = env.entities[cfg.entity]
         self.body_id = env.sim.body_id(cfg.body)
@@ -163,7 +163,7 @@ class InHandReOrientationCommandConfig(CommandConfig):
     marker_half_size: float = 0.03
     """Half the edge of the goal's box marker in videos (the object's)."""
 
-    def build(self, env: Env, name: str) -> InHandReOrientationCommand:
+    def build(self, env: EnvView, name: str) -> InHandReOrientationCommand:
         return InHandReOrientationCommand(self, env)
 
 
@@ -176,7 +176,7 @@ class InHandReOrientationCommand(Command):
 
     cfg: InHandReOrientationCommandConfig
 
-    def __init__(self, cfg: InHandReOrientationCommandConfig, env: Env) -> None:
+    def __init__(self, cfg: InHandReOrientationCommandConfig, env: EnvView) -> None:
         super().__init__(cfg, env)
         self.object = env.entities[cfg.entity]
         self.body_id = self.object.root_body_id
@@ -255,7 +255,7 @@ class UniformVelocityCommandConfig(CommandConfig):
     rel_standing_envs: float = 0.02
     """Share of worlds commanded to stand still."""
 
-    def build(self, env: Env, name: str) -> UniformVelocityCommand:
+    def build(self, env: EnvView, name: str) -> UniformVelocityCommand:
         return UniformVelocityCommand(self, env)
 
 
@@ -264,7 +264,7 @@ class UniformVelocityCommand(Command):
 
     cfg: UniformVelocityCommandConfig
 
-    def __init__(self, cfg: UniformVelocityCommandConfig, env: Env) -> None:
+    def __init__(self, cfg: UniformVelocityCommandConfig, env: EnvView) -> None:
         super().__init__(cfg, env)
         self.entity = env.entities[cfg.entity]
         n = env.num_envs

@@ -12,7 +12,7 @@ from asap_robotics.config import EventTerm
 from asap_robotics.mdp.term import Term
 
 if TYPE_CHECKING:
-    from asap_robotics.env import Env
+    from asap_robotics.env_view import EnvView
 
 __all__ = [
     "MASS_DERIVED_FIELDS",
@@ -40,7 +40,7 @@ _POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 
 
 def reset_joints_by_scale(
-    env: Env,
+    env: EnvView,
     mask: torch.Tensor,
     position_range: tuple[float, float],
     velocity_range: tuple[float, float] = (0.0, 0.0),
@@ -57,7 +57,7 @@ def reset_joints_by_scale(
 
 
 def reset_joints_within_limits_range(
-    env: Env, mask: torch.Tensor, position_fraction: tuple[float, float], entity: str = "robot"
+    env: EnvView, mask: torch.Tensor, position_fraction: tuple[float, float], entity: str = "robot"
 ) -> None:
     """Default joint pose plus U(a·lower, b·upper) per joint (``position_fraction = (a, b)`` of the soft
     limits), clamped to them, zero velocity: Isaac Lab's ``reset_joints_within_limits_range`` with
@@ -82,7 +82,7 @@ class reset_root_state_uniform(Term):  # snake case: tasks name it like the func
 
     def __init__(
         self,
-        env: Env,
+        env: EnvView,
         pose_range: dict[str, tuple[float, float]],
         velocity_range: dict[str, tuple[float, float]] | None = None,
         entity: str = "object",
@@ -92,7 +92,7 @@ class reset_root_state_uniform(Term):  # snake case: tasks name it like the func
         self._pose_low, self._pose_span = _ranges(pose_range, env.device)
         self._vel_low, self._vel_span = _ranges(velocity_range or {}, env.device)
 
-    def __call__(self, env: Env, mask: torch.Tensor) -> None:
+    def __call__(self, env: EnvView, mask: torch.Tensor) -> None:
         e = self.entity
         num = e.default_root_pose.shape[0]
         offset = torch.rand(num, 6, device=env.device) * self._pose_span + self._pose_low
@@ -114,7 +114,7 @@ def _ranges(ranges: dict[str, tuple[float, float]], device: str) -> tuple[torch.
 
 
 def randomize_model_field(
-    env: Env,
+    env: EnvView,
     mask: torch.Tensor,
     field: str,
     value_range: tuple[float, float],
@@ -167,7 +167,7 @@ def randomize(
 
 
 def scale_body_mass(
-    env: Env,
+    env: EnvView,
     mask: torch.Tensor,
     names: tuple[str, ...],
     value_range: tuple[float, float],
@@ -215,7 +215,7 @@ def randomize_mass(
 
 
 def shift_center_of_mass(
-    env: Env, mask: torch.Tensor, names: tuple[str, ...], offset_range: dict[str, tuple[float, float]]
+    env: EnvView, mask: torch.Tensor, names: tuple[str, ...], offset_range: dict[str, tuple[float, float]]
 ) -> None:
     """Move each named body's centre of mass by U(range) along its x, y, z (Isaac Lab's
     ``randomize_rigid_body_com``)."""
@@ -244,13 +244,13 @@ class push_by_setting_velocity(Term):  # snake case: tasks name it like the func
     in the world, angular roll, pitch, yaw about the body's axes."""
 
     def __init__(
-        self, env: Env, velocity_range: dict[str, tuple[float, float]], entity: str = "robot"
+        self, env: EnvView, velocity_range: dict[str, tuple[float, float]], entity: str = "robot"
     ) -> None:
         super().__init__(env)
         self.entity = env.entities[entity]
         self._low, self._span = _ranges(velocity_range, env.device)
 
-    def __call__(self, env: Env, mask: torch.Tensor) -> None:
+    def __call__(self, env: EnvView, mask: torch.Tensor) -> None:
         e = self.entity
         velocity = e.free_joint_qvel
         push = torch.rand_like(velocity) * self._span + self._low
@@ -258,7 +258,7 @@ class push_by_setting_velocity(Term):  # snake case: tasks name it like the func
 
 
 def scale_actuator_gains(
-    env: Env,
+    env: EnvView,
     mask: torch.Tensor,
     stiffness_range: tuple[float, float],
     damping_range: tuple[float, float],
@@ -317,7 +317,7 @@ def _draw(u: torch.Tensor, value_range: tuple[float, float], distribution: str) 
 
 
 def _resolve_rows(
-    env: Env, index: tuple[int, ...] | None, names: tuple[str, ...] | None, kind: str, size: int
+    env: EnvView, index: tuple[int, ...] | None, names: tuple[str, ...] | None, kind: str, size: int
 ) -> torch.Tensor | slice:
     if index is not None:
         return torch.tensor(index, dtype=torch.long, device=env.device)

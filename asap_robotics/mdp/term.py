@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 if TYPE_CHECKING:
-    from asap_robotics.env import Env
+    from asap_robotics.env_view import EnvView
 
 __all__ = ["Term"]
 
@@ -23,10 +23,10 @@ __all__ = ["Term"]
 class Term:
     """Subclass and implement ``__call__``; ``reset`` if the term keeps per-episode state."""
 
-    def __init__(self, env: Env, **params: Any) -> None:
+    def __init__(self, env: EnvView, **params: Any) -> None:
         self.env = env
 
-    def __call__(self, env: Env, *args: Any) -> Any:
+    def __call__(self, env: EnvView, *args: Any) -> Any:
         raise NotImplementedError
 
     def reset(self, mask: torch.Tensor) -> None:
