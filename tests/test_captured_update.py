@@ -114,9 +114,18 @@ def test_the_host_read_detector_sees_every_kind_of_read() -> None:
 # ---------------------------------------------------------------------------------------------------------
 
 
-def test_device_learning_rate_rule_is_the_eager_rule() -> None:
-    """:func:`adapted_learning_rate` against the eager loop's host rule (rsl-rl's, see test_asap), exactly,
-    at and around both thresholds, at both clamps, for KL 0 and NaN."""
+def rsl_rl_learning_rate(learning_rate: float, kl_mean: torch.Tensor, desired_kl: float) -> float:
+    """rsl-rl 5.5.1's adaptive schedule as its PPO.update writes it, on Python floats."""
+    if kl_mean > desired_kl * 2.0:
+        return max(1e-5, learning_rate / 1.5)
+    if kl_mean < desired_kl / 2.0 and kl_mean > 0.0:
+        return min(1e-2, learning_rate * 1.5)
+    return learning_rate
+
+
+def test_the_learning_rate_rule_of_both_paths_is_rsl_rls() -> None:
+    """:func:`adapted_learning_rate` (the one rule of the captured step and of the eager loop) against
+    rsl-rl's host rule, exactly, at and around both thresholds, at both clamps, for KL 0 and NaN."""
     alg = make_runner("ppo").alg
     assert alg._captured_update is None
     desired = alg.desired_kl
@@ -126,13 +135,15 @@ def test_device_learning_rate_rule_is_the_eager_rule() -> None:
     for learning_rate in (1e-5, 1.2e-5, 1e-3, 6.7e-3, 1e-2):
         for kl in kls:
             kl_mean = torch.tensor(kl)  # float32, as the update's
-            alg.learning_rate = learning_rate
-            alg._adapt_learning_rate(kl_mean)
+            expected = rsl_rl_learning_rate(learning_rate, kl_mean, desired)
             on_device = adapted_learning_rate(
                 torch.tensor(learning_rate, dtype=torch.float64), kl_mean, desired
             )
-            assert on_device.item() == alg.learning_rate, (learning_rate, kl)
-            outcomes.add((alg.learning_rate > learning_rate) - (alg.learning_rate < learning_rate))
+            assert on_device.item() == expected, (learning_rate, kl)
+            alg.learning_rate = learning_rate
+            alg._adapt_learning_rate(kl_mean)
+            assert alg.learning_rate == expected and alg.optimizer.param_groups[0]["lr"] == expected
+            outcomes.add((expected > learning_rate) - (expected < learning_rate))
     assert outcomes == {1, -1, 0}  # grown, shrunk and kept all happened
 
 
@@ -365,7 +376,7 @@ def test_checkpoints_load_into_either_path(tmp_path) -> None:
         runner.load(str(checkpoint))
         assert runner.alg.learning_rate == trained.alg.learning_rate
     group = captured.alg.optimizer.param_groups[0]
-    assert group["lr"] is captured.alg._captured_update._optimizer_learning_rate and group["fused"]
+    assert group["lr"] is captured.alg._captured_update.optimizer_learning_rate and group["fused"]
     assert captured.alg._captured_update.learning_rate.item() == trained.alg.learning_rate
     difference = update_difference(eager, captured, seed=1)
     assert difference["losses"] <= 1e-5 and difference["parameters"] <= 1e-6, difference

@@ -43,13 +43,13 @@ from __future__ import annotations
 import inspect
 import warnings
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import torch
 from rsl_rl.storage import RolloutStorage
+from torch import nn
 
-if TYPE_CHECKING:
-    from asap_robotics.rl.smooth_ppo import SmoothPPO
+from asap_robotics.rl.mini_batches import PackedRollout
 
 LEARNING_RATE_BOUNDS = (1e-5, 1e-2)
 """rsl-rl's clamp of the adaptive learning rate."""
@@ -116,7 +116,40 @@ def portable_optimizer_state(state: dict[str, Any], learning_rate: float) -> dic
     return {"state": per_parameter, "param_groups": groups}
 
 
-def frozen_values(alg: SmoothPPO) -> tuple[Any, ...]:
+class StepLoss(Protocol):
+    """One mini-batch's loss as the step needs it (the algorithm's ``MiniBatchLoss``)."""
+
+    loss: torch.Tensor
+    logged: dict[str, torch.Tensor]
+    kl_mean: torch.Tensor | None
+
+    def logged_values(self) -> torch.Tensor: ...
+
+
+class UpdatingAlgorithm(Protocol):
+    """What :class:`CapturedUpdate` reads of the algorithm whose update it runs (``SmoothPPO``): it calls
+    the algorithm's per-mini-batch loss and gradient step and reads its settings, and writes none of its
+    attributes."""
+
+    device: str
+    learning_rate: float
+    desired_kl: float | None
+    num_learning_epochs: int
+    smoothness_weights: dict[str, float]
+    actor: nn.Module
+    critic: nn.Module
+    optimizer: torch.optim.Optimizer
+    storage: RolloutStorage
+    rollout: PackedRollout
+
+    def draw_mini_batch_rows(self) -> torch.Tensor: ...
+
+    def mini_batch_loss(self, batch: RolloutStorage.Batch) -> StepLoss: ...
+
+    def apply_gradients(self, loss: torch.Tensor) -> None: ...
+
+
+def frozen_values(alg: UpdatingAlgorithm) -> tuple[Any, ...]:
     """What a recorded step holds as constants besides memory addresses: the algorithm's public numbers,
     flags and names (PPO's coefficients, a method's constants such as σ or the temporal form), the method's
     λ, and the identity and train/eval mode of its modules and optimizer. A change records anew."""
@@ -223,15 +256,18 @@ class CudaGraphRecorder:
 class CapturedUpdate:
     """The epochs of one PPO update with the mini-batch step replayed from a recorded graph (see the module).
 
+    The algorithm's optimizer must read :attr:`optimizer_learning_rate` (build it with
+    :func:`capturable_optimizer`); the algorithm keeps ``learning_rate``, its host view, up to date from
+    what :meth:`run` leaves in :attr:`learning_rate`.
+
     Args:
-        alg: the algorithm whose update this runs; its optimizer is replaced by :func:`capturable_optimizer`
-            (before any step, so no state is lost).
+        alg: the algorithm whose update this runs.
         recorder: records the step (:class:`CudaGraphRecorder` on CUDA); ``None`` runs it eagerly (the CPU).
         warmup_steps: eager steps before each recording (at least 1: the optimizer's state and the loss sums
             are created outside the capture).
     """
 
-    def __init__(self, alg: SmoothPPO, recorder: StepRecorder | None, warmup_steps: int = 3) -> None:
+    def __init__(self, alg: UpdatingAlgorithm, recorder: StepRecorder | None, warmup_steps: int = 3) -> None:
         if warmup_steps < 1:
             raise ValueError(f"warmup_steps must be at least 1, got {warmup_steps}")
         self.alg = alg
@@ -241,9 +277,9 @@ class CapturedUpdate:
         self.learning_rate = torch.tensor(alg.learning_rate, dtype=torch.float64, device=device)
         """The learning rate on the device, in float64 like rsl-rl's Python float; ``alg.learning_rate`` is
         its host view, refreshed once per update."""
-        self._optimizer_learning_rate = self.learning_rate.float()  # what the fused kernel reads
-        self._published_learning_rate = float(alg.learning_rate)
-        alg.optimizer = capturable_optimizer(alg.optimizer, self._optimizer_learning_rate)
+        self.optimizer_learning_rate = self.learning_rate.float()
+        """The float32 copy the fused optimizer kernel reads."""
+        self._host_view = float(alg.learning_rate)
         self.keys: list[str] = []
         """Names of the loss sums :meth:`run` returns, in their order."""
         self.failed: BaseException | None = None
@@ -262,41 +298,43 @@ class CapturedUpdate:
         return "cuda_graph" if self.recorder is not None and self.failed is None else "eager"
 
     def set_learning_rate(self, value: float) -> None:
-        """Set the device learning rate and its host view ``alg.learning_rate``."""
+        """Set the device learning rate (the algorithm's host view is ``value`` already)."""
         self.learning_rate.fill_(value)
-        self._optimizer_learning_rate.fill_(value)
-        self._published_learning_rate = self.alg.learning_rate = float(value)
+        self.optimizer_learning_rate.fill_(value)
+        self._host_view = float(value)
 
-    def publish_learning_rate(self, value: float) -> None:
-        """Set the host view ``alg.learning_rate`` to ``value``, read from :attr:`learning_rate`."""
-        self._published_learning_rate = self.alg.learning_rate = value
+    def published(self, value: float) -> None:
+        """The algorithm has set its host view to ``value``, read from :attr:`learning_rate`."""
+        self._host_view = value
 
     def forget(self) -> None:
         """Drop the recorded graph: the next steps warm up and record again."""
         self._replay = None
         self._eager_steps_before_recording = self.warmup_steps
 
-    def adopt_loaded_optimizer_state(self) -> None:
+    def adopt_loaded_optimizer_state(self) -> float | None:
         """After ``optimizer.load_state_dict`` (a checkpoint): the loaded groups read the device learning
         rate again, run fused and capturable, their step counters move to the device, and the graph, which
-        wrote the replaced state tensors, is dropped. Nothing to do when the optimizer was not loaded."""
+        wrote the replaced state tensors, is dropped. Returns the loaded learning rate for the algorithm's
+        host view; None when the optimizer was not loaded."""
         optimizer = self.alg.optimizer
         loaded = optimizer.param_groups[0]["lr"]
-        if loaded is self._optimizer_learning_rate:
-            return
+        if loaded is self.optimizer_learning_rate:
+            return None
         self.set_learning_rate(float(loaded))
         for group in optimizer.param_groups:
-            group.update(lr=self._optimizer_learning_rate, fused=True, capturable=True, foreach=None)
+            group.update(lr=self.optimizer_learning_rate, fused=True, capturable=True, foreach=None)
         for state in optimizer.state.values():
             if "step" in state:
                 state["step"] = state["step"].to(self.learning_rate.device, torch.float32)
         self.forget()
+        return float(loaded)
 
     def run(self) -> torch.Tensor:
         """All epochs of one update over the storage's rollout; returns the sums over the mini-batches of
         the logged losses (on the device, float32, in the order of :attr:`keys`)."""
         alg = self.alg
-        if alg.learning_rate != self._published_learning_rate:  # set from outside since the last update
+        if alg.learning_rate != self._host_view:  # set from outside since the last update
             self.set_learning_rate(alg.learning_rate)
         rows = alg.draw_mini_batch_rows()
         self._bind(alg.storage, rows.shape[1])
@@ -320,7 +358,7 @@ class CapturedUpdate:
                 self.learning_rate.copy_(
                     adapted_learning_rate(self.learning_rate, result.kl_mean, alg.desired_kl)  # type: ignore[arg-type]
                 )
-                self._optimizer_learning_rate.copy_(self.learning_rate)
+                self.optimizer_learning_rate.copy_(self.learning_rate)
         alg.apply_gradients(result.loss)
         logged = result.logged_values()
         if self._sums is None:  # in the first (eager) step: the sums live outside every graph's memory

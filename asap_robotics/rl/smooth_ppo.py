@@ -49,7 +49,13 @@ from rsl_rl.utils import resolve_obs_groups
 from tensordict import TensorDict
 from torch import nn
 
-from asap_robotics.rl.captured_update import CapturedUpdate, CudaGraphRecorder, portable_optimizer_state
+from asap_robotics.rl.captured_update import (
+    CapturedUpdate,
+    CudaGraphRecorder,
+    adapted_learning_rate,
+    capturable_optimizer,
+    portable_optimizer_state,
+)
 from asap_robotics.rl.graphed import Capture, GraphedLoss
 from asap_robotics.rl.mini_batches import MiniBatchLayout, PackedRollout, check_layout, mini_batch_rows
 from asap_robotics.rl.models import PredictorMLPModel
@@ -194,6 +200,8 @@ class SmoothPPO(PPO):
 
     smoothness_weights: dict[str, float]
     """λ per term name of :meth:`smoothness_losses`; the weighted sum is added to the PPO loss."""
+    optimizer: torch.optim.Optimizer
+    """rsl-rl's optimizer; with the captured update its fused, capturable twin (same settings)."""
     learning_rate: float
     """rsl-rl's learning rate, which the adaptive schedule changes after every mini-batch (eager loop) or
     update (captured loop)."""
@@ -259,7 +267,10 @@ class SmoothPPO(PPO):
         self.capture_update = capture_update
         self._captured_update: CapturedUpdate | None = None
         if capture_update:
-            self._captured_update = CapturedUpdate(self, CudaGraphRecorder(self.device) if on_cuda else None)
+            captured = CapturedUpdate(self, CudaGraphRecorder(self.device) if on_cuda else None)
+            # Replaced before any step, so no optimizer state is lost: the fused kernel reads the device rate.
+            self.optimizer = capturable_optimizer(self.optimizer, captured.optimizer_learning_rate)
+            self._captured_update = captured
 
         self._actor_groups: list[str] = list(actor.obs_groups)
         self._critic_groups: list[str] = list(critic.obs_groups)
@@ -471,7 +482,8 @@ class SmoothPPO(PPO):
         if captured is not None:
             # One transfer for the losses and rsl-rl's learning_rate, which its runner logs as a float
             *values, learning_rate = torch.cat([means.double(), captured.learning_rate.view(1)]).tolist()
-            captured.publish_learning_rate(learning_rate)
+            self.learning_rate = learning_rate
+            captured.published(learning_rate)
         else:
             values = means.tolist()
         self.storage.clear()
@@ -648,12 +660,10 @@ class SmoothPPO(PPO):
         if self.is_multi_gpu:
             torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
             kl_mean /= self.gpu_world_size
-        # The main process decides, the others follow its broadcast
+        # The main process decides, the others follow its broadcast; the rule is the captured step's too.
         if self.gpu_global_rank == 0:
-            if kl_mean > self.desired_kl * 2.0:  # type: ignore[operator]
-                self.learning_rate = max(1e-5, self.learning_rate / 1.5)
-            elif kl_mean < self.desired_kl / 2.0 and kl_mean > 0.0:  # type: ignore[operator]
-                self.learning_rate = min(1e-2, self.learning_rate * 1.5)
+            current = torch.tensor(self.learning_rate, dtype=torch.float64, device=kl_mean.device)
+            self.learning_rate = float(adapted_learning_rate(current, kl_mean, self.desired_kl))  # type: ignore[arg-type]
         if self.is_multi_gpu:
             lr_tensor = torch.tensor(self.learning_rate, device=self.device)
             torch.distributed.broadcast(lr_tensor, src=0)
@@ -690,7 +700,9 @@ class SmoothPPO(PPO):
         """rsl-rl's loading; the captured path then adopts the loaded optimizer state and learning rate."""
         load_iteration = super().load(loaded_dict, load_cfg, strict)
         if self._captured_update is not None:
-            self._captured_update.adopt_loaded_optimizer_state()
+            loaded_learning_rate = self._captured_update.adopt_loaded_optimizer_state()
+            if loaded_learning_rate is not None:
+                self.learning_rate = loaded_learning_rate
         return load_iteration
 
     @classmethod
