@@ -159,7 +159,7 @@ class Session:
     compile_step: bool | None
     capture_update: bool | None = None
     checkpoint: str | None = None
-    """The checkpoint resumed from (None for the run's start)."""
+    """The file name (in the run folder) of the checkpoint resumed from (None for the run's start)."""
     iteration: int = 0
     """Iterations done when the session began."""
     skipped: list[str] = field(default_factory=list)
@@ -364,8 +364,9 @@ def train(args: argparse.Namespace) -> Runner:
         if args.run_dir and os.path.abspath(args.run_dir) != os.path.abspath(run_dir):
             raise ValueError(f"--run-dir {args.run_dir} contradicts --resume: that run's folder is {run_dir}")
         config, session = resumed_run(args, run_dir, world_size, device, loaded["iter"])
-        session.checkpoint = resume
-        session.skipped = [f"{path}: {reason}" for path, reason in skipped]
+        # Names in the run folder, not paths: the run folder travels (device archives, releases).
+        session.checkpoint = os.path.basename(resume)
+        session.skipped = [f"{os.path.basename(path)}: {reason}" for path, reason in skipped]
         if rank == 0:
             for path, reason in skipped:
                 print(f"warning: skipping {path}, it could not be loaded ({reason})", file=sys.stderr)

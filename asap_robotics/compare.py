@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from scipy import stats
 
 import tasks
 from asap_robotics import metrics
@@ -55,7 +56,7 @@ from asap_robotics.evaluate import (
     save_report,
     settings,
 )
-from asap_robotics.files import read_json, write_json
+from asap_robotics.files import portable_path, read_json, write_json
 from asap_robotics.rl.config import ALGORITHM_LABELS, ALGORITHMS, PPOConfig
 from asap_robotics.rl.runner import latest_checkpoint, read_checkpoint
 
@@ -482,6 +483,85 @@ def change_percent(rows: list[dict[str, Any]], keys: list[str]) -> dict[str, flo
     return {key: 100.0 * (other[key] - base[key]) / abs(base[key]) if base[key] else math.nan for key in keys}
 
 
+def difference(base: list[float], other: list[float], confidence: float = 0.95) -> dict[str, float]:
+    """``other`` − ``base`` of one figure: the difference of the means, Welch's t-test (two-sided) and the
+    ``confidence`` interval of the difference; NaN where a side has fewer than two finite values."""
+    a = np.asarray([v for v in base if math.isfinite(v)], dtype=np.float64)
+    b = np.asarray([v for v in other if math.isfinite(v)], dtype=np.float64)
+    out = {
+        "n_base": float(a.size),
+        "n_other": float(b.size),
+        "difference": float(b.mean() - a.mean()) if a.size and b.size else math.nan,
+        "relative_percent": 100.0 * float(b.mean() - a.mean()) / abs(float(a.mean()))
+        if a.size and b.size and a.mean()
+        else math.nan,
+        "t": math.nan,
+        "df": math.nan,
+        "p": math.nan,
+        "ci_low": math.nan,
+        "ci_high": math.nan,
+    }
+    if a.size >= 2 and b.size >= 2 and (a.var() > 0 or b.var() > 0):
+        test = stats.ttest_ind(b, a, equal_var=False)
+        interval = test.confidence_interval(confidence)
+        out.update(
+            t=float(test.statistic),
+            df=float(test.df),
+            p=float(test.pvalue),
+            ci_low=float(interval.low),
+            ci_high=float(interval.high),
+        )
+    return out
+
+
+def method_differences(sampled: dict[str, list[RunResult]]) -> dict[str, dict[str, dict[str, float]]]:
+    """METHOD − BASELINE of re and sm (sampled actions): over runs (each run's mean over its episodes: the
+    seeds are the samples) and pooled over episodes (every episode a sample; with one run per method this
+    measures the evaluation's noise only, not the method's). Empty unless both methods are there."""
+    if BASELINE not in sampled or METHOD not in sampled:
+        return {}
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for name in ("re", "sm"):
+        per_run = {
+            m: [float(np.nanmean(column_values(r, name))) for r in sampled[m]] for m in (BASELINE, METHOD)
+        }
+        pooled = {m: [v for r in sampled[m] for v in column_values(r, name)] for m in (BASELINE, METHOD)}
+        out[name] = {
+            "over_runs": difference(per_run[BASELINE], per_run[METHOD]),
+            "pooled_episodes": difference(pooled[BASELINE], pooled[METHOD]),
+        }
+    return out
+
+
+def describe_difference(d: dict[str, float], digits: int = 3) -> str:
+    """``−0.733 (−13.9 %), 95 % CI [−1.2, −0.3], Welch p = 0.012`` or, untestable, the difference alone."""
+    if not math.isfinite(d["difference"]):
+        return "—"
+    text = f"{d['difference']:+.{digits}f} ({_percent(d['relative_percent'])})"
+    if math.isfinite(d["p"]):
+        text += (
+            f", 95 % CI [{d['ci_low']:+.{digits}f}, {d['ci_high']:+.{digits}f}], Welch t({d['df']:.1f}) = "
+            f"{d['t']:.2f}, p = {d['p']:.3g}"
+        )
+    else:
+        text += ", no test (fewer than two samples a side)"
+    return text
+
+
+def format_differences(differences: dict[str, dict[str, dict[str, float]]]) -> str:
+    """The markdown list of :func:`method_differences` for ``table.md``."""
+    lines = [f"{label(METHOD)} − {label(BASELINE)}, sampled actions:", ""]
+    for name, parts in differences.items():
+        runs, pooled = parts["over_runs"], parts["pooled_episodes"]
+        counts = f"{int(runs['n_base'])} vs {int(runs['n_other'])}"
+        lines.append(f"- {name}, over runs ({counts}): {describe_difference(runs)}")
+        lines.append(
+            f"- {name}, pooled episodes ({int(pooled['n_base'])} vs {int(pooled['n_other'])}): "
+            f"{describe_difference(pooled)}"
+        )
+    return "\n".join(lines)
+
+
 def _cell(mean: float, std: float, digits: int) -> str:
     if not math.isfinite(mean):
         return "—"
@@ -676,10 +756,13 @@ def compare(
     )
     plot_re_sm_scatter(groups, spec.paper_results, os.path.join(out_dir, "re_sm_scatter.png"), protocol)
     rows = table_rows(groups, task)
+    differences = method_differences(groups["sampled"])
     with open(os.path.join(out_dir, "table.md"), "w") as f:
         if unequal:
             f.write(f"**Warning: these checkpoints are at {iterations_text}: not an equal comparison.**\n\n")
         f.write(table_text(rows, task, protocol))
+        if differences:
+            f.write("\n" + format_differences(differences) + "\n")
     with open(os.path.join(out_dir, "table.csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -698,19 +781,20 @@ def compare(
             "eval_seed": seed,
             "runs": [
                 {
-                    "run": sampled.run,
+                    "run": portable_path(sampled.run),
                     "method": sampled.method,
                     "seed": sampled.seed,
-                    "checkpoint": sampled.checkpoint,
+                    "checkpoint": portable_path(sampled.checkpoint),
                     "iterations": sampled.iterations,
                     "trained_on": trained_on(sampled.run),
-                    "reports": {mode: results[mode][i].report_path for mode in MODES},
+                    "reports": {mode: portable_path(results[mode][i].report_path) for mode in MODES},
                     "summary": {mode: results[mode][i].report["summary"] for mode in MODES},
                 }
                 for i, sampled in enumerate(results["sampled"])
             ],
             "table": rows,
             "change_percent": change_percent(rows, [key for key in rows[0] if key.endswith("_mean")]),
+            "differences": differences,
         },
     )
     log(format_table(rows, task))

@@ -40,7 +40,7 @@ from rsl_rl.models import MLPModel
 import tasks
 from asap_robotics import metrics
 from asap_robotics.env import Env
-from asap_robotics.files import write_json
+from asap_robotics.files import portable_path, write_json
 from asap_robotics.rl.runner import Runner, latest_checkpoint
 
 SM_FS = 1.0  # the paper evaluates sm in cycles per step
@@ -130,6 +130,10 @@ def load_policy(
         seed=seed,
         play=False,
         observation_noise=observation_noise,
+        # A fresh env's reward weights and terrain levels, frozen: as in the paper's evaluation, the
+        # curriculum has not advanced, and a long evaluation does not cross a step of it (reach's comes at
+        # 4500 steps) nor move envs between terrain levels.
+        evaluation=True,
     )
     train_cfg = copy.deepcopy(config["train_cfg"])
     train_cfg["multi_gpu"] = None
@@ -143,10 +147,6 @@ def load_policy(
     # The reward is a fresh env's, as in the paper's evaluation: its curriculum has not advanced, so the
     # penalties have their initial weights. They are frozen there, so that a long evaluation does not
     # cross a curriculum step (reach's comes at 4500 steps).
-    env.load_state_dict({"common_step_counter": 0})
-    env.cfg.curriculum = {}
-    # Terrain levels likewise: a fresh env's (levels up to 5, as training starts), not moved by the episodes.
-    env.terrain_curriculum_active = False
     actor = runner.get_inference_policy(device=env.device)
     return Policy(checkpoint, os.path.dirname(checkpoint), config, env, runner, actor, observation_noise)
 
@@ -339,9 +339,9 @@ def evaluate(
     env = policy.env
     report = {
         "version": REPORT_VERSION,
-        "checkpoint": policy.checkpoint,
+        "checkpoint": portable_path(policy.checkpoint),
         "iterations_done": policy.iteration,
-        "run_dir": policy.run_dir,
+        "run_dir": portable_path(policy.run_dir),
         "task": policy.task,
         "algo": policy.algo,
         "train_seed": policy.run_config.get("seed"),

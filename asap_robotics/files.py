@@ -7,6 +7,29 @@ import json
 import os
 from typing import Any
 
+PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+"""The folder holding the ``asap_robotics`` package: the repository, in a source checkout."""
+
+
+def portable_path(path: str) -> str:
+    """``path`` as a result file records it: relative to the repository when inside it (so that committed
+    results name their files the same on every machine), else relative to the working directory when
+    inside that, else absolute."""
+    absolute = os.path.abspath(path)
+    checkout = PROJECT_ROOT if os.path.isfile(os.path.join(PROJECT_ROOT, "pyproject.toml")) else None
+    for base in (checkout, os.getcwd()):
+        if base is not None and os.path.commonpath([absolute, base]) == base:
+            return os.path.relpath(absolute, base)
+    return absolute
+
+
+def resolve_path(path: str) -> str:
+    """A path read from a result file: relative ones are the repository's (see :func:`portable_path`)."""
+    if os.path.isabs(path):
+        return path
+    in_project = os.path.join(PROJECT_ROOT, path)
+    return in_project if os.path.exists(in_project) else os.path.abspath(path)
+
 
 def write_json(path: str, data: Any) -> None:
     """Write ``data`` as indented JSON to ``path`` through a temporary file and a rename."""

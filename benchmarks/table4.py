@@ -30,10 +30,18 @@ def _cell(row: dict, key: str) -> str:
     return f"{mean:.3f} ({std:.3f})" if math.isfinite(std) else f"{mean:.3f}"
 
 
-def _change(base: float, other: float) -> str:
+def _change(base: float, other: float, tested: dict | None = None) -> str:
+    """The change in % of ``base``; with ``tested`` (compare.json's difference over runs), its 95 % CI in %
+    of ``base`` and Welch's p, or "1 seed" where there was no test."""
     if not (math.isfinite(base) and math.isfinite(other)) or base == 0:
         return "—"
-    return f"{100.0 * (other - base) / abs(base):+.1f} %"
+    text = f"{100.0 * (other - base) / abs(base):+.1f} %"
+    if tested is None:
+        return text
+    if not math.isfinite(tested.get("p", math.nan)):
+        return f"{text} (no test: 1 seed)"
+    low, high = (100.0 * tested[k] / abs(base) for k in ("ci_low", "ci_high"))
+    return f"{text} [{low:+.0f}, {high:+.0f}] p {tested['p']:.2g}"
 
 
 def table4(results: str, folders: dict[str, str] | None = None) -> str:
@@ -62,8 +70,14 @@ def table4(results: str, folders: dict[str, str] | None = None) -> str:
         iterations = sorted({r["iterations"] for r in report["runs"]})
         seeds = sorted({str(row.get("runs", "—")) for row in (ppo, asap) if row})
         cells = ["/".join(seeds), _cell(ppo, "re"), _cell(ppo, "sm"), _cell(asap, "re"), _cell(asap, "sm")]
+        tested = report.get("differences") or {}
         changes = [
-            _change(ppo.get(f"{k}_mean", math.nan), asap.get(f"{k}_mean", math.nan)) for k in ("re", "sm")
+            _change(
+                ppo.get(f"{k}_mean", math.nan),
+                asap.get(f"{k}_mean", math.nan),
+                tested[k]["over_runs"] if k in tested else None,
+            )
+            for k in ("re", "sm")
         ]
         lines.append(
             f"| {name} | {', '.join(map(str, iterations))} | "
@@ -119,8 +133,9 @@ def main(argv: list[str] | None = None) -> int:
             f.write(
                 text + "\n\nre and sm: the paper's evaluation protocol (training env with observation noise, "
                 "sampled actions, 10 episodes per seed); mean (std) over seeds; Δ from PPO to ASAP in % of "
-                "PPO's value (sm: negative is smoother). The paper's numbers: its Table 4 (Isaac Lab, "
-                "rl_games PPO).\n"
+                "PPO's value (sm: negative is smoother), with the 95 % confidence interval of the difference "
+                "over seeds in % of PPO's value and Welch's p where there are two seeds or more a method. "
+                "The paper's numbers: its Table 4 (Isaac Lab, rl_games PPO).\n"
             )
             notes = differences(args.results, folders)
             if notes:

@@ -4,13 +4,27 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import statistics
+from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import tasks
-from asap_robotics.compare import RunResult, format_table, table_rows, table_text, training_figures
+from asap_robotics.broad_evaluation import reached_levels
+from asap_robotics.compare import (
+    RunResult,
+    describe_difference,
+    format_differences,
+    format_table,
+    method_differences,
+    table_rows,
+    table_text,
+    training_figures,
+)
+from asap_robotics.files import PROJECT_ROOT, portable_path, resolve_path
 
 
 def run_result(method: str, seed: int | None, episodes: list[tuple[float, float]]) -> RunResult:
@@ -147,3 +161,55 @@ def test_table4_puts_each_compared_task_beside_the_paper(tmp_path) -> None:
     (tmp_path / "reach_cpu" / "differences.md").write_text("Reached on the CPU.")
     table4.main(["--compare", f"reach={tmp_path / 'reach_cpu'}", "--out", str(tmp_path / "table4.md")])
     assert "- **reach**: Reached on the CPU." in (tmp_path / "table4.md").read_text()
+
+
+def test_differences_are_welch_tests_over_seeds_and_over_pooled_episodes() -> None:
+    sampled = {
+        "ppo": [
+            run_result("ppo", s, [(re, 1.0 + 0.1 * s), (re + 1.0, 1.0)])
+            for s, re in enumerate((1.0, 2.0, 4.0))
+        ],
+        "asap": [run_result("asap", s, [(re, 0.5), (re, 0.6 + 0.1 * s)]) for s, re in enumerate((2.0, 3.0))],
+    }
+    sm = method_differences(sampled)["sm"]
+    # Over runs: the per-seed means are the samples. By hand, Welch's t and its Welch–Satterthwaite df:
+    a = np.array([np.mean([1.0 + 0.1 * s, 1.0]) for s in range(3)])
+    b = np.array([np.mean([0.5, 0.6 + 0.1 * s]) for s in range(2)])
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    t = (b.mean() - a.mean()) / math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+    runs = sm["over_runs"]
+    assert runs["difference"] == pytest.approx(b.mean() - a.mean())
+    assert runs["relative_percent"] == pytest.approx(100 * (b.mean() - a.mean()) / a.mean())
+    assert (runs["t"], runs["df"]) == (pytest.approx(t), pytest.approx(df))
+    assert runs["ci_low"] < runs["difference"] < runs["ci_high"] and 0.0 < runs["p"] < 1.0
+    assert (runs["n_base"], runs["n_other"]) == (3, 2)
+    assert sm["pooled_episodes"]["n_base"] == 6 and sm["pooled_episodes"]["n_other"] == 4
+    # One run a method: no test over runs, and the text says so.
+    one = method_differences({m: runs_[:1] for m, runs_ in sampled.items()})["re"]["over_runs"]
+    assert math.isnan(one["p"]) and "no test" in describe_difference(one)
+    assert "Welch t(" in format_differences(method_differences(sampled))
+    assert method_differences({"ppo": sampled["ppo"]}) == {}
+
+
+def test_result_files_name_paths_inside_the_repository_relative_to_it(tmp_path: Path) -> None:
+    inside = os.path.join(PROJECT_ROOT, "results", "lift", "ppo_s42")
+    assert portable_path(inside) == os.path.join("results", "lift", "ppo_s42")
+    assert resolve_path(portable_path(inside)) == inside
+    assert portable_path(str(tmp_path / "run")) == str(tmp_path / "run")  # outside: absolute
+
+
+def test_broad_evaluation_reads_the_levels_training_reached_per_terrain_type(tmp_path: Path) -> None:
+    # 8 training envs on 4 columns (2 envs each) of types 0, 0, 1, 2: type 0 holds envs 0-3.
+    tile_types = np.array([[0, 0, 1, 2]] * 3)
+    levels = torch.tensor([1, 2, 2, 3, 0, 0, 2, 1])
+    path = tmp_path / "model_5.pt"
+    networks: dict[str, dict] = {"actor_state_dict": {}, "critic_state_dict": {}}
+    torch.save({**networks, "iter": 5, "infos": {"env": {"terrain_levels": levels}}}, path)
+    assert reached_levels(str(path), ("stairs", "pits", "slopes"), tile_types) == {
+        "stairs": 2,  # mean of 1, 2, 2, 3
+        "pits": 0,
+        "slopes": 2,  # 1.5 rounds to the even 2
+    }
+    torch.save({**networks, "iter": 5, "infos": {}}, path)
+    assert reached_levels(str(path), ("stairs",), tile_types) == {}

@@ -56,7 +56,7 @@ def test_resume_continues_iterations_and_curriculum(tmp_path) -> None:
     config = read_json(os.path.join(run, "config.json"))
     assert config["algo"] == "ppo" and config["max_iterations"] == 2  # the run's start stays as it was
     assert [(r["checkpoint"], r["iteration"], r["max_iterations"]) for r in config["resumes"]] == [
-        (os.path.join(run, "model_1.pt"), 2, 3)
+        ("model_1.pt", 2, 3)
     ]
     assert not [f for f in os.listdir(run) if f.endswith(".tmp")]
 
@@ -292,9 +292,7 @@ def test_a_killed_asap_run_keeps_its_history_and_resumes_as_itself(tmp_path, cap
     resumes = config.pop("resumes")
     assert config == {k: v for k, v in started.items() if k != "resumes"}  # the run's start, untouched
     assert config["train_cfg"]["algorithm"]["lambda_s"] == 0.7
-    assert [(r["checkpoint"], r["iteration"]) for r in resumes] == [
-        (str(run / f"model_{newest - 1}.pt"), newest)
-    ]
+    assert [(r["checkpoint"], r["iteration"]) for r in resumes] == [(f"model_{newest - 1}.pt", newest)]
     final = load_checkpoint(str(run / "model_7.pt"))
     assert final["iter"] == 8 and final["infos"]["algo"] == "asap"
     assert "predictor.weight" in final["actor_state_dict"]
@@ -368,7 +366,7 @@ def test_torn_checkpoints_are_named_and_a_run_folder_resumes_from_the_newest_tha
     ]
     assert load_checkpoint(str(run / "model_3.pt"))["iter"] == 4
     resumed = read_json(str(run / "config.json"))["resumes"][-1]
-    assert resumed["checkpoint"] == str(good) and len(resumed["skipped"]) == 2
+    assert resumed["checkpoint"] == good.name and len(resumed["skipped"]) == 2
     # Iteration 3 of the lost part is trained again, not listed twice.
     assert [h["iteration"] for h in read_json(str(run / "metrics.json"))["history"]] == [1, 2, 3, 4]
 
