@@ -1,0 +1,346 @@
+"""The four-task experiment as a campaign of chunks, each trained and landed inside one GPU lease.
+
+A GPU comes in short leases (one command runs 10 minutes at most; the machine goes back ~30 s after the
+last one, bare the next time). ``results/campaign.json`` is the committed plan: chunks of runs (task,
+algos × seeds, iterations, env count) sized to finish within one lease with the runs side by side on one
+card, and each chunk's state (todo, running, done, blocked) with the card and date it trained on.
+
+    python benchmarks/campaign.py status
+        the plan: every chunk, its state and its runs' sum of solo GPU-seconds
+    python benchmarks/campaign.py next --budget-s 540 --out $OUT [--chunk NAME] [--mps]
+        on the GPU machine: train the next todo chunk (or NAME) for --budget-s seconds, all its runs at
+        once (benchmarks/seeds.py), in --root (default /tmp/campaign/NAME, which back-to-back calls of one
+        lease share; a run goes on from its newest checkpoint). Writes to --out the chunk's archive
+        (NAME.tar.gz: every run's newest checkpoint, config, metrics and log), its launcher log and
+        NAME.json (card, wall time, GPU use sampled every 15 s, each run's progress). --mps runs the runs
+        under CUDA's multi-process service, so that their kernels share the card instead of taking turns;
+        it falls back to taking turns if the daemon does not serve a client.
+    python benchmarks/campaign.py finish NAME --archive NAME.tar.gz [--report NAME.json]
+        here (the CPU is enough): unpack a finished chunk's archive into runs/campaign/NAME, release each run
+        (its checkpoint without the optimizer, config, metrics) into results/<task>/<algo>_s<seed>, compare
+        every released run of the task's finished chunks at these iterations there (the paper's protocol,
+        and with --broad, the default, the broad evaluation), and mark the chunk done in the plan with its
+        card, date and each run's contact-buffer overflows. Then ``python benchmarks/table4.py --out
+        results/table4.md`` rebuilds the four-task table, and results/<task>/differences.md wants a look.
+
+A chunk whose runs did not all reach their iterations in a lease stays todo; its archive, carried into the
+next lease as runs/campaign/NAME.tar.gz, lets the runs go on there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from asap_robotics.files import portable_path, read_json, write_json  # noqa: E402 (light: no torch)
+
+PLAN = os.path.join(ROOT, "results", "campaign.json")
+STATES = ("todo", "running", "done", "blocked")
+CARRIED_ARCHIVES = os.path.join(ROOT, "runs", "campaign")
+"""Where a lease finds the archive an earlier lease brought back (carry runs/campaign/NAME.tar.gz)."""
+
+
+def load_plan(path: str = PLAN) -> dict[str, Any]:
+    plan = read_json(path)
+    names = [chunk["name"] for chunk in plan["chunks"]]
+    if len(set(names)) != len(names):
+        raise ValueError(f"{path}: chunk names repeat: {names}")
+    for chunk in plan["chunks"]:
+        if chunk["state"] not in STATES:
+            raise ValueError(f"{path}: chunk {chunk['name']!r} has state {chunk['state']!r}; one of {STATES}")
+    return plan
+
+
+def find_chunk(plan: dict[str, Any], name: str | None) -> dict[str, Any]:
+    """The chunk called ``name``, or the first one still to train."""
+    chunks = plan["chunks"]
+    if name is None:
+        waiting = [c for c in chunks if c["state"] in ("running", "todo")]
+        if not waiting:
+            raise ValueError("no chunk is left to train: every chunk is done or blocked")
+        return waiting[0]
+    for chunk in chunks:
+        if chunk["name"] == name:
+            return chunk
+    raise ValueError(f"unknown chunk {name!r}; choose one of: {', '.join(c['name'] for c in chunks)}")
+
+
+def run_names(chunk: dict[str, Any]) -> list[str]:
+    return [f"{algo}_s{seed}" for algo in chunk["algos"] for seed in chunk["seeds"]]
+
+
+def show_status(plan: dict[str, Any]) -> None:
+    width = max(len(chunk["name"]) for chunk in plan["chunks"])
+    for chunk in plan["chunks"]:
+        runs = len(chunk["algos"]) * len(chunk["seeds"])
+        where = f"  {chunk.get('card')}, {chunk.get('date')}" if chunk["state"] == "done" else ""
+        print(
+            f"{chunk['name']:<{width}} {chunk['state']:<8} {chunk['task']:<13} {runs:>2} runs × "
+            f"{chunk['iterations']} it @ {chunk['num_envs']} envs  solo {chunk['solo_gpu_s']:>5} GPU-s{where}"
+        )
+
+
+# On the GPU machine -----------------------------------------------------------------------------------
+
+
+def nvidia_smi(*query: str) -> str | None:
+    """nvidia-smi's first line for ``query``, or None on a machine without it."""
+    try:
+        result = subprocess.run(["nvidia-smi", *query], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    lines = result.stdout.strip().splitlines()
+    return lines[0] if result.returncode == 0 and lines else None
+
+
+def gpu_name() -> str:
+    return nvidia_smi("--query-gpu=name", "--format=csv,noheader") or "no GPU"
+
+
+def start_mps() -> bool:
+    """Start CUDA's multi-process service; True when a CUDA client then works under it."""
+    try:
+        started = subprocess.run(["nvidia-cuda-mps-control", "-d"], capture_output=True).returncode == 0
+    except OSError:
+        started = False
+    if not started:
+        print("MPS: the daemon did not start; the runs take turns on the GPU", flush=True)
+        return False
+    probe = [sys.executable, "-c", "import torch; torch.ones(1, device='cuda').sum().item()"]
+    try:
+        served = subprocess.run(probe, capture_output=True, timeout=90).returncode == 0
+    except subprocess.TimeoutExpired:
+        served = False
+    if not served:
+        stop_mps()
+        print("MPS: the daemon does not serve a CUDA client; the runs take turns on the GPU", flush=True)
+    return served
+
+
+def stop_mps() -> None:
+    subprocess.run(["nvidia-cuda-mps-control"], input=b"quit\n", capture_output=True)
+
+
+class GpuSampler(threading.Thread):
+    """nvidia-smi's utilization and memory every ``period_s``, while the runs train."""
+
+    def __init__(self, period_s: float = 15.0) -> None:
+        super().__init__(daemon=True)
+        self.period_s = period_s
+        self.samples: list[dict[str, float]] = []
+        self.start_time = time.time()
+        self._halt = threading.Event()
+
+    def run(self) -> None:
+        while not self._halt.wait(self.period_s):
+            line = nvidia_smi("--query-gpu=utilization.gpu,memory.used", "--format=csv,noheader,nounits")
+            if line is not None:
+                utilization, memory = (float(v) for v in line.split(","))
+                self.samples.append(
+                    {"t_s": round(time.time() - self.start_time), "util_pct": utilization, "mem_mib": memory}
+                )
+
+    def halt(self) -> None:
+        self._halt.set()
+
+
+def train_chunk(args: argparse.Namespace) -> int:
+    import seeds  # benchmarks/seeds.py, beside this file
+
+    chunk = find_chunk(load_plan(args.plan), args.chunk)
+    name = chunk["name"]
+    if chunk["state"] == "blocked":
+        raise ValueError(f"chunk {name} is blocked: {chunk.get('blocked_by', 'see the plan')}")
+    root = args.root or f"/tmp/campaign/{name}"
+    os.makedirs(args.out, exist_ok=True)
+    mps = start_mps() if args.mps else False
+    carried = os.path.join(CARRIED_ARCHIVES, f"{name}.tar.gz")
+    seeds_argv = [
+        "--task", chunk["task"],
+        "--algos", *chunk["algos"],
+        "--seeds", *map(str, chunk["seeds"]),
+        "--num-envs", str(chunk["num_envs"]),
+        "--max-iterations", str(chunk["iterations"]),
+        "--root", root,
+        "--budget-s", str(args.budget_s),
+        "--grace-s", str(args.grace_s),
+        "--archive-out", os.path.join(args.out, f"{name}.tar.gz"),
+    ]  # fmt: skip
+    if os.path.isfile(carried):
+        seeds_argv += ["--archive-in", carried]
+    print(f"chunk {name}: {' '.join(seeds_argv)}", flush=True)
+    sampler = GpuSampler()
+    sampler.start()
+    started = time.time()
+    try:
+        code = seeds.main(seeds_argv)
+    finally:
+        sampler.halt()
+        if mps:
+            stop_mps()
+    report = read_json(os.path.join(root, "status.json"))
+    runs = {run: overflow_and_progress(os.path.join(root, run)) for run in run_names(chunk)}
+    write_json(
+        os.path.join(args.out, f"{name}.json"),
+        {
+            "chunk": name,
+            "card": gpu_name(),
+            "mps": mps,
+            "call_wall_s": round(time.time() - started, 1),
+            "finished": all(row["state"] == "done" for row in report["runs"].values()),
+            "gpu_samples": sampler.samples,
+            "runs": {run: {**report["runs"][run], **runs[run]} for run in runs},
+        },
+    )
+    for run, row in runs.items():
+        print(f"{run:>12}: {row}", flush=True)
+    return code
+
+
+def overflow_and_progress(run_dir: str) -> dict[str, Any]:
+    """A run's contact-buffer overflows (world-steps, summed over its whole history) and its wall time."""
+    path = os.path.join(run_dir, "metrics.json")
+    if not os.path.isfile(path):
+        return {"overflowed_world_steps": None}
+    metrics = read_json(path)
+    history = metrics.get("history", [])
+    return {
+        "overflowed_world_steps": int(sum(h.get("Sim/contact_overflows", 0) for h in history)),
+        "non_finite_resets": int(sum(h.get("Sim/non_finite_resets", 0) for h in history)),
+        "device_name": metrics.get("device_name"),
+    }
+
+
+# Here, on the CPU -------------------------------------------------------------------------------------
+
+
+def mark(plan_path: str, name: str, **fields: Any) -> None:
+    plan = load_plan(plan_path)
+    find_chunk(plan, name).update(fields)
+    write_json(plan_path, plan)
+
+
+def today() -> str:
+    return datetime.date.today().isoformat()
+
+
+def finish_chunk(args: argparse.Namespace) -> int:
+    """Unpack a chunk's archive, release its runs into results/<task>/, compare every run of the task's
+    finished chunks at these iterations there (and broadly), and mark the chunk done."""
+    import seeds
+
+    from asap_robotics.broad_evaluation import broad_evaluation
+    from asap_robotics.compare import compare
+    from asap_robotics.rl.runner import latest_checkpoint, release_checkpoint
+
+    plan = load_plan(args.plan)
+    chunk = find_chunk(plan, args.chunk)
+    name, task, target = chunk["name"], chunk["task"], chunk["iterations"]
+    if not os.path.isfile(args.archive):
+        raise ValueError(f"no archive {args.archive}; give the NAME.tar.gz a 'next' call wrote")
+    root = args.root or os.path.join(ROOT, "runs", "campaign", name)
+    os.makedirs(root, exist_ok=True)
+    seeds.unpack(args.archive, root)
+    short = {
+        run: seeds.read_metrics(os.path.join(root, run)).get("iterations_done", 0)
+        for run in run_names(chunk)
+        if seeds.read_metrics(os.path.join(root, run)).get("iterations_done", 0) < target
+    }
+    if short:
+        found = ", ".join(f"{run} at {done}" for run, done in short.items())
+        raise ValueError(f"chunk {name} is not finished ({found} of {target} iterations); train it on")
+
+    task_dir = os.path.join(args.results, task)
+    runs = {}
+    for run in run_names(chunk):
+        source = latest_checkpoint(os.path.join(root, run))
+        release = os.path.join(task_dir, run)
+        shutil.rmtree(release, ignore_errors=True)  # an earlier release of this algo and seed
+        os.makedirs(release)
+        release_checkpoint(source, os.path.join(release, os.path.basename(source)))
+        for file in ("config.json", "metrics.json"):
+            shutil.copyfile(os.path.join(root, run, file), os.path.join(release, file))
+        runs[run] = {**overflow_and_progress(os.path.join(root, run)), "iterations": target}
+        print(f"released {run} -> {portable_path(release)}", flush=True)
+    if args.report:
+        shutil.copyfile(args.report, os.path.join(task_dir, f"campaign_{name}.json"))
+    cards = sorted({row["device_name"] or "unknown" for row in runs.values()})
+    mark(args.plan, name, state="done", card=", ".join(cards), date=today(), runs=runs)
+
+    # Every finished chunk of this task at these iterations goes into its table.
+    done = [c for c in load_plan(args.plan)["chunks"] if c["task"] == task and c["state"] == "done"]
+    members = [os.path.join(task_dir, run) for c in done if c["iterations"] == target for run in run_names(c)]
+    compare(members, task_dir, device=args.device)
+    if args.broad:
+        broad_evaluation(
+            members, task_dir, episodes=args.broad_episodes, num_envs=args.broad_envs, device=args.device
+        )
+    print(
+        f"chunk {name} done; results/{task}/ holds its runs and the comparison of {len(members)} runs",
+        flush=True,
+    )
+    return 0
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--plan", default=PLAN, help="the plan (default results/campaign.json)")
+    sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("status", help="the plan and each chunk's state")
+    train = sub.add_parser("next", help="on the GPU machine: train the next todo chunk within a budget")
+    train.add_argument("--chunk", help="the chunk to train (default: the first todo one)")
+    train.add_argument("--budget-s", type=float, default=540.0, help="training wall time (default 540)")
+    train.add_argument("--grace-s", type=float, default=30.0, help="time a stopped run gets to save")
+    train.add_argument("--root", help="run folders (default /tmp/campaign/<chunk>)")
+    train.add_argument("--out", default=os.environ.get("OUT", "runs/campaign_out"), help="where results go")
+    train.add_argument("--mps", action="store_true", help="run the runs under CUDA's multi-process service")
+    land = sub.add_parser("finish", help="here: land a trained chunk's archive in results/ and mark it done")
+    land.add_argument("chunk", help="the chunk's name")
+    land.add_argument("--archive", required=True, help="the NAME.tar.gz the 'next' call wrote")
+    land.add_argument("--root", help="where to unpack its runs (default runs/campaign/<chunk>)")
+    land.add_argument(
+        "--report", help="the NAME.json the 'next' call wrote (kept as results/<task>/campaign_NAME.json)"
+    )
+    land.add_argument("--device", default="cpu", help="evaluation device (default cpu)")
+    land.add_argument(
+        "--results", default=os.path.join(ROOT, "results"), help="results folder (default results/)"
+    )
+    land.add_argument(
+        "--broad", action=argparse.BooleanOptionalAction, default=True, help="the broad evaluation too"
+    )
+    land.add_argument(
+        "--broad-episodes", type=int, default=50, help="broad episodes per run (and terrain type)"
+    )
+    land.add_argument("--broad-envs", type=int, default=10, help="envs of the broad evaluation")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        if args.command == "status":
+            show_status(load_plan(args.plan))
+            return 0
+        if args.command == "next":
+            return train_chunk(args)
+        if args.command == "finish":
+            return finish_chunk(args)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    raise AssertionError(args.command)
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    raise SystemExit(main())

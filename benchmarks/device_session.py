@@ -1,0 +1,157 @@
+"""One call on the GPU machine: a named profile of commands, run in turn within a wall-time budget.
+
+The GPU machine (the device tool) comes bare, for one command of at most 10 minutes at a time, and goes
+back ~30 s after the last one. After its wheels are staged (``../shared/tools/device-wheels``: the calls it
+prints put them in /tmp/site), one call runs one profile:
+
+    python benchmarks/device_session.py check                 # the card, the stack, a 64-world step per task
+    python benchmarks/device_session.py window --budget-s 560  # ANYmal's collision window on and off
+    python benchmarks/device_session.py chunk --budget-s 560   # the next todo chunk of results/campaign.json
+    python benchmarks/device_session.py training --budget-s 560  # training throughput and update layouts
+
+Each step of a profile gets its share of what is left of the budget (a step that ends early leaves the
+rest to the next), runs with /tmp/site and the checkout on its Python path (and example-robot-data from
+``.device_robots`` when the call carried it), and writes its log and results into ``--out`` (default
+``$OUT``, which comes back from the machine). The last lines of each step's log are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PYTHON = sys.executable
+WHEELS = "/tmp/site"
+"""Where the device-wheels calls installed the GPU machine's packages."""
+
+
+@dataclass(frozen=True)
+class Step:
+    """One command of a profile; ``{out}`` and ``{budget}`` (its seconds) are filled in when it runs."""
+
+    name: str
+    command: tuple[str, ...]
+    share: float
+    """Its part of the budget still left when it starts."""
+
+
+SMOKE = (
+    "import torch, tasks\n"
+    "for name in tasks.TASKS:\n"
+    "    env = tasks.make_env(name, 64, device='cuda', compile_step=False)\n"
+    "    for _ in range(6):\n"
+    "        env.step(torch.zeros(64, env.num_actions, device='cuda'))\n"
+    "    torch.cuda.synchronize()\n"
+    "    print(name, 'steps as a CUDA graph at 64 worlds', flush=True)\n"
+)
+
+PROFILES: dict[str, tuple[Step, ...]] = {
+    "check": (
+        Step("gpu", ("nvidia-smi", "--query-gpu=name,memory.total,driver_version", "--format=csv"), 0.05),
+        Step(
+            "stack",
+            (PYTHON, "-c", "import torch, warp, mujoco, mujoco_warp, rsl_rl; print(torch.__version__, "
+             "warp.__version__, mujoco.__version__, torch.cuda.get_device_name())"),
+            0.1,
+        ),
+        Step("smoke", (PYTHON, "-c", SMOKE), 1.0),
+    ),
+    "window": (
+        Step(
+            "collision_window",
+            (PYTHON, "benchmarks/collision_window.py", "--num-envs", "4096", "8192", "16384",
+             "--train-iterations", "10", "--repeats", "30", "--out", "{out}/collision_window_gpu.json"),
+            1.0,
+        ),
+    ),
+    "chunk": (
+        Step(
+            "campaign",
+            (PYTHON, "benchmarks/campaign.py", "next", "--budget-s", "{budget}", "--grace-s", "30", "--mps",
+             "--out", "{out}"),
+            1.0,
+        ),
+    ),
+    "training": (
+        Step(
+            "bench",
+            (PYTHON, "-m", "asap_robotics.bench", "--step-graph", "--compile-step", "--no-step-check",
+             "--tasks", "reach", "lift", "repose", "anymal_rough", "--repeats", "30",
+             "--train-iterations", "15", "--out", "{out}/bench_training.json"),
+            0.8,
+        ),
+        Step(
+            "update_layouts",
+            (PYTHON, "benchmarks/update_layouts.py", "--task", "reach", "--num-envs", "4096", "--device",
+             "cuda", "--out", "{out}/update_layouts_reach_4096.json"),
+            1.0,
+        ),
+    ),
+}  # fmt: skip
+
+
+def child_environment() -> dict[str, str]:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (WHEELS, ROOT, env.get("PYTHONPATH")) if p)
+    robots = os.path.join(ROOT, ".device_robots")
+    if os.path.isdir(robots):
+        env.setdefault("ASAP_ROBOTICS_ROBOT_DATA", robots)
+    return env
+
+
+def run_profile(name: str, budget_s: float, out: str, tail: int = 12) -> int:
+    """Run the profile's steps in turn; the exit code is the first failing step's, else 0."""
+    os.makedirs(out, exist_ok=True)
+    deadline = time.time() + budget_s
+    first_failure = 0
+    for step in PROFILES[name]:
+        left = deadline - time.time()
+        if left < 10:
+            print(f"== {step.name}: skipped, {left:.0f} s of the budget left", flush=True)
+            continue
+        seconds = max(10, int(left * step.share))
+        # A step that stops itself at {budget} gets a minute to save and pack before its timeout.
+        command = [part.format(out=out, budget=max(1, seconds - 60)) for part in step.command]
+        log = os.path.join(out, f"{name}_{step.name}.log")
+        print(f"== {step.name} ({seconds} s): {' '.join(command)}", flush=True)
+        started = time.time()
+        with open(log, "w") as f:
+            try:
+                code = subprocess.run(
+                    command,
+                    cwd=ROOT,
+                    env=child_environment(),
+                    stdout=f,
+                    stderr=subprocess.STDOUT,
+                    timeout=seconds,
+                ).returncode
+            except subprocess.TimeoutExpired:
+                code = 124
+        with open(log) as f:
+            lines = f.read().splitlines()
+        print("\n".join(line[:300] for line in lines[-tail:]), flush=True)
+        print(f"== {step.name}: exit {code} after {time.time() - started:.0f} s", flush=True)
+        first_failure = first_failure or code
+    return first_failure
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("profile", choices=sorted(PROFILES), help="what to run")
+    p.add_argument(
+        "--budget-s", type=float, default=560.0, help="wall time of the whole profile (default 560)"
+    )
+    p.add_argument("--out", default=os.environ.get("OUT", os.path.join(ROOT, "runs", "device_out")))
+    args = p.parse_args(argv)
+    if args.budget_s <= 0:
+        p.error(f"--budget-s must be > 0, got {args.budget_s}")
+    return run_profile(args.profile, args.budget_s, args.out)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,89 @@
+"""The campaign of GPU chunks: the committed plan, and one tiny chunk trained with 'next' and landed with
+'finish' on the CPU (real train.py runs, real evaluation)."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import campaign  # noqa: E402
+
+import tasks  # noqa: E402
+from asap_robotics.rl.config import ALGORITHMS  # noqa: E402
+
+
+def test_the_committed_plan_names_real_tasks_algos_and_sizes() -> None:
+    plan = campaign.load_plan()
+    assert plan["chunks"], "the plan lists no chunk"
+    for chunk in plan["chunks"]:
+        tasks.get(chunk["task"])
+        assert set(chunk["algos"]) <= set(ALGORITHMS), chunk["name"]
+        assert chunk["iterations"] > 0 and chunk["num_envs"] > 0 and chunk["seeds"]
+        assert chunk["state"] != "done" or chunk.get("card"), f"{chunk['name']} is done on no card"
+    # A blocked chunk says what it waits for.
+    for chunk in plan["chunks"]:
+        assert chunk["state"] != "blocked" or chunk.get("blocked_by"), chunk["name"]
+
+
+def test_a_bad_plan_or_chunk_name_is_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "plan.json"
+    chunk = {"name": "a", "task": "reach", "algos": ["ppo"], "seeds": [1], "iterations": 1, "num_envs": 8}
+    path.write_text(json.dumps({"chunks": [{**chunk, "state": "todo"}, {**chunk, "state": "todo"}]}))
+    with pytest.raises(ValueError, match="chunk names repeat"):
+        campaign.load_plan(str(path))
+    path.write_text(json.dumps({"chunks": [{**chunk, "state": "later"}]}))
+    with pytest.raises(ValueError, match="state 'later'"):
+        campaign.load_plan(str(path))
+    path.write_text(json.dumps({"chunks": [{**chunk, "state": "done"}]}))
+    with pytest.raises(ValueError, match="no chunk is left to train"):
+        campaign.find_chunk(campaign.load_plan(str(path)), None)
+    with pytest.raises(ValueError, match="unknown chunk 'b'; choose one of: a"):
+        campaign.find_chunk(campaign.load_plan(str(path)), "b")
+
+
+@pytest.mark.slow
+def test_a_chunk_trains_with_next_and_lands_with_finish(tmp_path: Path) -> None:
+    chunk = {"name": "tiny", "task": "reach", "algos": ["ppo", "asap"], "seeds": [7], "iterations": 2}
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({"chunks": [{**chunk, "num_envs": 8, "solo_gpu_s": 1, "state": "todo"}]}))
+    out, root, results = tmp_path / "out", tmp_path / "runs", tmp_path / "results"
+    argv = ["--plan", str(plan), "next", "--budget-s", "300", "--out", str(out), "--root", str(root)]
+    assert campaign.main(argv) == 0
+    report = json.loads((out / "tiny.json").read_text())
+    assert report["finished"] and set(report["runs"]) == {"ppo_s7", "asap_s7"}
+    assert all(run["overflowed_world_steps"] == 0 for run in report["runs"].values())
+
+    argv = ["--plan", str(plan), "finish", "tiny", "--archive", str(out / "tiny.tar.gz")]
+    argv += [
+        "--report",
+        str(out / "tiny.json"),
+        "--results",
+        str(results),
+        "--root",
+        str(tmp_path / "unpacked"),
+    ]
+    assert campaign.main([*argv, "--broad-episodes", "2", "--broad-envs", "2"]) == 0
+    landed = results / "reach"
+    for name in (
+        "table.md",
+        "compare.json",
+        "broad.md",
+        "broad.json",
+        "delta_a_joint0.png",
+        "campaign_tiny.json",
+    ):
+        assert (landed / name).stat().st_size > 0, name
+    for run in ("ppo_s7", "asap_s7"):
+        assert os.listdir(landed / run) and (landed / run / "model_1.pt").is_file()
+    done = campaign.load_plan(str(plan))["chunks"][0]
+    assert done["state"] == "done" and done["card"] == "cpu" and set(done["runs"]) == {"ppo_s7", "asap_s7"}
+    # A second finish refuses nothing but finds no chunk left to train.
+    with pytest.raises(ValueError, match="no chunk is left"):
+        campaign.find_chunk(campaign.load_plan(str(plan)), None)
