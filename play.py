@@ -3,7 +3,11 @@
   python play.py RUN_OR_CHECKPOINT                   mp4 of one episode -> <run>/videos/<checkpoint>.mp4
   python play.py RUN --steps 120 --video out.mp4     a fixed number of steps (one frame per step)
   python play.py RUN --eval                          10 episodes -> <run>/eval/<checkpoint>_sampled.json
-  python play.py RUN --export                        the actor -> <run>/policy.onnx, policy.pt (TorchScript)
+  python play.py RUN --export                        the actor -> <run>/policy.onnx, policy.pt (TorchScript),
+                                                     deploy.json + scene.mjb (examples/deploy_mujoco.py)
+  python play.py RUN --export --export-dir DIR       the same into DIR
+  python play.py RUN --sim2sim --latency-ms 20       the exported policy on C MuJoCo: 10 episodes, with a
+                                                     20 ms action delay (--video out.mp4: one episode)
   python play.py compare RUN1 RUN2 ... --out DIR     re/sm table, Δa plot, spectra, re-sm scatter over runs
   python play.py compare RUN1 RUN2 ... --iteration N the same at model_N.pt of every run
   python play.py release RUN --out DIR               DIR/: the newest checkpoint without the optimizer's
@@ -15,6 +19,8 @@ networks come from the run's config.json. The evaluation is the paper's: the tas
 observation noise on (--no-observation-noise turns the noise off), one env, 10 episodes, actions sampled
 from the policy unless --deterministic asks for its mean; compare evaluates both ways. compare refuses runs
 whose checkpoints are at different training iterations: --iteration N picks model_N.pt in each.
+--sim2sim runs the exported ONNX policy (its mean action) on C MuJoCo with each task's observation rebuilt
+by hand (asap_robotics/sim2sim): no torch network and no MuJoCo-Warp in its loop.
 (To play a run folder that is literally named "compare" or "release", write ./compare or ./release.)
 """
 
@@ -28,12 +34,18 @@ import sys
 import time
 from collections.abc import Callable
 
+import mujoco
+import numpy as np
+
 import tasks
 from asap_robotics import cli
+from asap_robotics.broad_evaluation import broad_evaluation
 from asap_robotics.compare import compare
 from asap_robotics.evaluate import (
+    Policy,
     default_report_path,
     evaluate,
+    file_sha256,
     format_summary,
     load_policy,
     read_run_config,
@@ -41,8 +53,12 @@ from asap_robotics.evaluate import (
     save_report,
 )
 from asap_robotics.export import export_policy
-from asap_robotics.render import EnvRenderer, RenderError, video_writer
+from asap_robotics.files import write_json
+from asap_robotics.render import EnvRenderer, RenderError, SceneRenderer, video_writer
 from asap_robotics.rl.runner import checkpoints_newest_first, latest_checkpoint, release_checkpoint
+from asap_robotics.sim2sim.delay import latency_seconds
+from asap_robotics.sim2sim.loop import DEFAULT_CUTOFF_HZ, format_sim2sim_summary, open_exported, run_episodes
+from asap_robotics.sim2sim.spec import write_deployment
 
 
 class ProgressBar:
@@ -118,13 +134,46 @@ def parse_play_args(argv: list[str]) -> argparse.Namespace:
         "writes only these; with --eval, --video or --steps it goes on to them",
     )
     p.add_argument(
+        "--export-dir",
+        metavar="DIR",
+        help="where --export writes, and --sim2sim reads, the exported policy (default: the run folder)",
+    )
+    p.add_argument(
+        "--sim2sim",
+        action="store_true",
+        help="run the exported policy (policy.onnx, deploy.json) on C MuJoCo, one world at the task's "
+        "control rate, the observation rebuilt from MjData; prints re, sm, torque rate, jerk and the "
+        "high-frequency share of the actions (JSON with --out)",
+    )
+    p.add_argument(
+        "--latency-ms",
+        type=float,
+        metavar="L",
+        help="--sim2sim: every action reaches the actuators L ms of simulated time late (default 0)",
+    )
+    p.add_argument(
+        "--cutoff-hz",
+        type=float,
+        metavar="F",
+        help=f"--sim2sim: the high-frequency share counts action power above F Hz "
+        f"(default {DEFAULT_CUTOFF_HZ:g})",
+    )
+    p.add_argument(
         "--out",
-        help="eval JSON path (default: <run>/eval/<checkpoint>_<sampled|deterministic>[_no_noise].json)",
+        help="eval JSON path (default: <run>/eval/<checkpoint>_<sampled|deterministic>[_no_noise].json); "
+        "with --sim2sim: its report (default: none written)",
     )
     p.add_argument("--steps", type=int, help="video of this many steps instead of whole episodes")
     p.add_argument("--video", help="mp4 path (default: <run>/videos/<checkpoint>.mp4; with --eval: none)")
     p.add_argument("--width", type=int, default=640, help="video width in pixels, even (default 640)")
     p.add_argument("--height", type=int, default=480, help="video height in pixels, even (default 480)")
+    p.add_argument(
+        "--video-quality",
+        type=float,
+        default=7.0,
+        metavar="Q",
+        help="H.264 quality, 1 (smallest file) to 10 (default 7, near lossless)",
+    )
     p.add_argument("--tile", type=int, default=1, help="render the first N worlds in a grid (default 1)")
     p.add_argument(
         "--sub-terrain",
@@ -169,6 +218,14 @@ def parse_compare_args(argv: list[str]) -> argparse.Namespace:
         help="action dim of the Δa plot (default: the task's first joint, e.g. Franka joint 1)",
     )
     p.add_argument("--out", help="output folder (default: results/compare_<task>)")
+    p.add_argument(
+        "--broad",
+        action="store_true",
+        help="also the broad evaluation (broad.md, broad.json): --broad-episodes per run over --broad-envs "
+        "envs, on a terrain task per sub-terrain type at the level each run's training reached",
+    )
+    p.add_argument("--broad-episodes", type=int, default=50, help="episodes per run (and type) (default 50)")
+    p.add_argument("--broad-envs", type=int, default=10, help="envs of the broad evaluation (default 10)")
     return p.parse_args(argv)
 
 
@@ -190,27 +247,77 @@ def default_video_path(checkpoint: str) -> str:
     return os.path.join(os.path.dirname(checkpoint), "videos", f"{stem}.mp4")
 
 
+SIM2SIM_ONLY = ("--latency-ms", "--cutoff-hz")
+NOT_FOR_SIM2SIM = {
+    "--eval": "it evaluates the torch policy in the training env; --sim2sim is its own evaluation",
+    "--deterministic": "the exported policy gives its mean action already",
+    "--sub-terrain": "sim2sim starts where the task's curriculum starts a single env",
+    "--terrain-level": "sim2sim starts where the task's curriculum starts a single env",
+}
+
+
+def check_sim2sim_args(args: argparse.Namespace) -> None:
+    """One-line errors for flags that --sim2sim does not take, or that only it takes."""
+    if not args.sim2sim:
+        for flag in SIM2SIM_ONLY:
+            if getattr(args, flag[2:].replace("-", "_")) is not None:
+                raise ValueError(f"{flag} applies to --sim2sim runs only; add --sim2sim")
+        return
+    if args.latency_ms is not None:
+        latency_seconds(args.latency_ms)
+    if args.cutoff_hz is not None and not (math.isfinite(args.cutoff_hz) and args.cutoff_hz > 0.0):
+        raise ValueError(f"--cutoff-hz must be a frequency above 0 Hz, got {args.cutoff_hz}")
+    for flag, why in NOT_FOR_SIM2SIM.items():
+        if getattr(args, flag[2:].replace("-", "_")) not in (None, False):
+            raise ValueError(f"{flag} does not go with --sim2sim: {why}")
+    for flag in ("--num-envs", "--tile"):
+        if getattr(args, flag[2:].replace("-", "_")) != 1:
+            raise ValueError(f"{flag} does not go with --sim2sim, which runs one world")
+
+
+def export(policy: Policy, folder: str) -> None:
+    """The actor's ONNX and TorchScript files, and deploy.json and scene.mjb, into ``folder``."""
+    onnx_path, torchscript_path = export_policy(policy.actor, folder)
+    source = {
+        "checkpoint": policy.checkpoint,
+        "sha256": file_sha256(policy.checkpoint),
+        "iterations": policy.iteration,
+        "algo": policy.algo,
+    }
+    spec_path, model_path = write_deployment(
+        folder, policy.task, list(policy.actor.obs_groups), policy.env.num_actions, source
+    )
+    print(
+        f"wrote {onnx_path} and {torchscript_path} from {policy.checkpoint}: obs "
+        f"(batch, {policy.actor.obs_dim}) = {' + '.join(policy.actor.obs_groups)} -> actions "
+        f"(batch, {policy.env.num_actions}); {os.path.basename(spec_path)} and "
+        f"{os.path.basename(model_path)} for examples/deploy_mujoco.py"
+    )
+
+
 def play(args: argparse.Namespace) -> int:
     for name in ("--episodes", "--steps", "--num-envs", "--tile"):
         check_positive(name, getattr(args, name[2:].replace("-", "_")))
+    check_sim2sim_args(args)
     if args.eval and args.steps is not None:
         raise ValueError("--steps makes a video of fixed length; --eval runs whole episodes (use --episodes)")
-    want_video = not args.eval or args.video is not None
+    want_video = args.video is not None if args.sim2sim else (not args.eval or args.video is not None)
     if want_video:
         check_video_size(args.width, args.height)
+        if not 1.0 <= args.video_quality <= 10.0:
+            raise ValueError(f"--video-quality {args.video_quality} must lie between 1 and 10")
     if args.terrain_level is not None and args.sub_terrain is None:
         raise ValueError("--terrain-level picks the row of --sub-terrain's tiles; give --sub-terrain too")
+    if args.sim2sim and not args.export:
+        return sim2sim(args)
     policy = load_policy(args.checkpoint, args.num_envs, args.device, args.seed, args.observation_noise)
     env = policy.env
     if args.sub_terrain is not None:
         env.start_on_sub_terrain(args.sub_terrain, args.terrain_level)
     if args.export:
-        onnx_path, torchscript_path = export_policy(policy.actor, policy.run_dir)
-        print(
-            f"wrote {onnx_path} and {torchscript_path} from {policy.checkpoint}: obs "
-            f"(batch, {policy.actor.obs_dim}) = {' + '.join(policy.actor.obs_groups)} -> actions "
-            f"(batch, {env.num_actions})"
-        )
+        export(policy, args.export_dir or policy.run_dir)
+        if args.sim2sim:
+            return sim2sim(args)
         if not (args.eval or args.video or args.steps):
             return 0
     num_episodes = args.episodes or (10 if args.eval else 1)
@@ -246,7 +353,7 @@ def play(args: argparse.Namespace) -> int:
     progress = ProgressBar(total, f"rendering ({renderer.backend})")
     fps = 1.0 / env.step_dt
     try:
-        with video_writer(video_path, fps=fps) as video:
+        with video_writer(video_path, fps=fps, quality=args.video_quality) as video:
 
             def record() -> None:
                 video.append_data(renderer.frame())
@@ -264,8 +371,51 @@ def play(args: argparse.Namespace) -> int:
     return 0
 
 
+def sim2sim(args: argparse.Namespace) -> int:
+    """``--sim2sim``: the exported policy on C MuJoCo; a summary, and with ``--video`` an mp4 of it."""
+    checkpoint = os.path.abspath(latest_checkpoint(args.checkpoint))
+    config = read_run_config(checkpoint)
+    folder = args.export_dir or os.path.dirname(checkpoint)
+    latency = args.latency_ms or 0.0
+    sim = open_exported(folder, checkpoint, config["task"], latency, args.observation_noise, args.seed)
+    num_episodes = args.episodes or (1 if args.video else 10)
+    noise = "on" if args.observation_noise else "off"
+    print(
+        f"{config['task']} / {config['algo']}: {folder}/policy.onnx on C MuJoCo {mujoco.__version__}, "
+        f"{num_episodes} episode(s), latency {latency:g} ms, observation noise {noise}"
+    )
+    cutoff = DEFAULT_CUTOFF_HZ if args.cutoff_hz is None else args.cutoff_hz
+    if args.video is None:
+        report = run_episodes(sim, num_episodes, cutoff, args.steps)
+    else:
+        renderer = SceneRenderer(sim.model, args.width, args.height)
+        camera = tasks.get(config["task"]).camera
+        base = sim.deploy.base.id
+        fps = 1.0 / float(sim.control_dt)
+        progress = ProgressBar(num_episodes * (args.steps or sim.deploy.max_episode_length), "rendering")
+        try:
+            with video_writer(args.video, fps=fps, quality=args.video_quality) as video:
+
+                def record(d: mujoco.MjData) -> None:
+                    lookat = np.asarray(camera.lookat) + (d.xpos[base] if camera.follow_robot else 0.0)
+                    video.append_data(renderer.render(d, camera, lookat, sim.deploy.markers(d)))
+                    progress.update()
+
+                report = run_episodes(sim, num_episodes, cutoff, args.steps, record)
+        finally:
+            progress.close()
+            renderer.close()
+        print(f"wrote {args.video}: {progress.count} frames, {fps:.0f} fps")
+    report.update(checkpoint=checkpoint, algo=config["algo"], export=os.path.abspath(folder))
+    print(format_sim2sim_summary(report))
+    if args.out:
+        write_json(args.out, report)
+        print(f"wrote {args.out}")
+    return 0
+
+
 def compare_command(args: argparse.Namespace) -> int:
-    for name in ("--episodes", "--num-envs"):
+    for name in ("--episodes", "--num-envs", "--broad-episodes", "--broad-envs"):
         check_positive(name, getattr(args, name[2:].replace("-", "_")))
     if args.iteration is not None and args.iteration < 0:
         raise ValueError(f"--iteration must be at least 0, got {args.iteration}")
@@ -284,10 +434,20 @@ def compare_command(args: argparse.Namespace) -> int:
         device=args.device,
         observation_noise=args.observation_noise,
     )
-    print(
-        f"wrote {out}/: table.md, table.csv, delta_a_joint<k>.png, spectra.png, re_sm_scatter.png, "
-        "compare.json"
-    )
+    written = "table.md, table.csv, delta_a_joint<k>.png, spectra.png, re_sm_scatter.png, compare.json"
+    if args.broad:
+        broad_evaluation(
+            args.runs,
+            out,
+            iteration=args.iteration,
+            episodes=args.broad_episodes,
+            num_envs=args.broad_envs,
+            seed=args.seed,
+            device=args.device,
+            observation_noise=args.observation_noise,
+        )
+        written += ", broad.md, broad.json"
+    print(f"wrote {out}/: {written}")
     return 0
 
 

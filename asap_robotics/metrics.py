@@ -1,4 +1,5 @@
-"""Evaluation metrics of a policy's episodes: action smoothness (the ASAP paper's *sm*), |Δa|, return."""
+"""Evaluation metrics of a policy's episodes: action smoothness (the ASAP paper's *sm*), |Δa|, return, and
+what a robot's drives feel: torque rate, joint jerk, the share of action power at high frequencies."""
 
 from __future__ import annotations
 
@@ -54,3 +55,47 @@ def episode_return(rewards: ArrayLike) -> float:
     """Undiscounted return Σ_t r_t of one episode, rewards exactly as the env gives them."""
     array = rewards.detach().cpu().numpy() if isinstance(rewards, torch.Tensor) else np.asarray(rewards)
     return float(array.astype(np.float64).sum())
+
+
+def torque_rate(torques: ArrayLike, dt: float) -> float:
+    """Mean |dτ/dt| (N·m/s) of a (T, n) series of joint torques sampled every ``dt`` seconds, over time and
+    joints: Σ|τ_{k+1} − τ_k| / ((T − 1)·dt) per joint, i.e. the torque's total variation per second.
+
+    A step of the torque counts in full however fine the sampling; a series of fewer than two samples
+    gives NaN.
+    """
+    series = _as_time_by_dim(torques)
+    if series.shape[0] < 2:
+        return float("nan")
+    return float(np.abs(np.diff(series, axis=0)).mean() / dt)
+
+
+def jerk(velocities: ArrayLike, dt: float) -> float:
+    """Mean |d³q/dt³| (rad/s³, m/s³ for prismatic joints) of a (T, n) series of joint velocities sampled every
+    ``dt`` seconds, over time and joints: the second difference of q̇ over dt² (velocities, not positions,
+    so that one difference less amplifies rounding). Fewer than three samples give NaN."""
+    series = _as_time_by_dim(velocities)
+    if series.shape[0] < 3:
+        return float("nan")
+    return float(np.abs(np.diff(series, n=2, axis=0)).mean() / dt**2)
+
+
+def high_frequency_share(actions: ArrayLike, fs: float, cutoff_hz: float) -> float:
+    """The share of the actions' power above ``cutoff_hz``, for (T, d) actions sampled at ``fs`` Hz.
+
+    Per dim, the mean is removed (a constant offset is no motion) and the one-sided power spectrum taken
+    (|rfft|², doubled except at 0 and at the Nyquist bin, so that it sums to the signal's energy); the
+    share is Σ_dims Σ_{f > cutoff} P / Σ_dims Σ_f P, pooled over dims so that a dim that hardly moves
+    weighs little. 0 for constant actions (up to rounding); in [0, 1].
+    """
+    if not (0.0 < cutoff_hz < fs / 2):
+        raise ValueError(f"cutoff {cutoff_hz} Hz must lie between 0 and the Nyquist frequency {fs / 2} Hz")
+    series = _as_time_by_dim(actions)
+    num_steps = series.shape[0]
+    centered = series - series.mean(axis=0)
+    if np.abs(centered).max(initial=0.0) <= 1e-12 * max(1.0, np.abs(series).max(initial=0.0)):
+        return 0.0  # constant: what is left of the mean is rounding, whose spectrum means nothing
+    power = np.abs(np.fft.rfft(centered, axis=0)) ** 2
+    power[1 : (num_steps + 1) // 2] *= 2.0  # the bins mirrored by the negative frequencies
+    frequencies = np.fft.rfftfreq(num_steps, d=1.0 / fs)
+    return float(power[frequencies > cutoff_hz].sum() / power.sum())

@@ -306,13 +306,17 @@ class EnvRenderer:
 
 
 @contextlib.contextmanager
-def video_writer(path: str, fps: float) -> Iterator[Any]:
+def video_writer(path: str, fps: float, quality: float = 7.0) -> Iterator[Any]:
     """An mp4 (H.264) writer taking (height, width, 3) uint8 frames through ``append_data``.
 
     Frame sizes must be even (yuv420p); imageio's default would otherwise rescale them to multiples of 16.
+    ``quality``: imageio's 1-10 (H.264 constant rate factor 51·(1 − quality/10): 7 is 15, near lossless;
+    4 is 30, a small file for a check by eye).
     """
+    if not 1.0 <= quality <= 10.0:
+        raise ValueError(f"video quality {quality} must lie between 1 and 10")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    writer = imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=2)
+    writer = imageio.get_writer(path, fps=fps, codec="libx264", quality=quality, macro_block_size=2)
     try:
         yield writer
     finally:

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from asap_robotics.metrics import action_deltas, episode_return, smoothness
+from asap_robotics.metrics import (
+    action_deltas,
+    episode_return,
+    high_frequency_share,
+    jerk,
+    smoothness,
+    torque_rate,
+)
 
 
 def sinusoid(amplitude: float, frequency: float, num_steps: int, phase: float = 0.3) -> np.ndarray:
@@ -75,3 +82,44 @@ def test_action_deltas_by_hand() -> None:
 def test_episode_return_is_the_undiscounted_sum() -> None:
     assert episode_return(np.array([1.0, -0.5, 2.25])) == pytest.approx(2.75)
     assert episode_return(torch.tensor([[0.1], [0.2], [0.3]])) == pytest.approx(0.6, rel=1e-6)
+
+
+def test_torque_rate_is_the_total_variation_per_second() -> None:
+    dt = 0.005
+    ramp = np.stack(
+        [np.arange(11) * 2.0, np.zeros(11)], -1
+    )  # 2 N·m per step on one joint, still on the other
+    assert torque_rate(ramp, dt) == pytest.approx((2.0 / dt + 0.0) / 2)
+    step = np.array([0.0, 0.0, 10.0, 10.0, 10.0])[:, None]  # one jump of 10 N·m in 4 steps of 5 ms
+    assert torque_rate(step, dt) == pytest.approx(10.0 / (4 * dt))
+    assert math.isnan(torque_rate(np.zeros((1, 3)), dt))
+
+
+def test_jerk_of_a_cubic_is_its_third_derivative() -> None:
+    dt = 0.01
+    t = np.arange(50) * dt
+    velocity = 3 * 0.5 * t**2  # q = 0.5 t³: q̇ = 1.5 t², jerk 3 rad/s³ everywhere
+    assert jerk(velocity[:, None], dt) == pytest.approx(3.0, rel=1e-9)
+    assert jerk(np.full((10, 2), 4.0), dt) == pytest.approx(0.0)
+    assert math.isnan(jerk(np.zeros((2, 1)), dt))
+
+
+@pytest.mark.parametrize("num_steps", [250, 251])
+def test_high_frequency_share_splits_the_power_at_the_cutoff(num_steps: int) -> None:
+    fs = 50.0
+    t = np.arange(num_steps) / fs
+    slow, fast = np.sin(2 * np.pi * 2.0 * t), 0.5 * np.sin(2 * np.pi * 10.0 * t)  # 2 Hz and 10 Hz
+    # powers ∝ amplitude²: 1 and 0.25, so 0.2 of the power is above 5 Hz (off-bin leakage: within 1e-3)
+    share = high_frequency_share((slow + fast + 3.0)[:, None], fs, cutoff_hz=5.0)
+    assert share == pytest.approx(0.25 / 1.25, abs=1e-3)
+    assert high_frequency_share(slow[:, None], fs, 5.0) == pytest.approx(0.0, abs=1e-3)
+    assert high_frequency_share(np.full((num_steps, 2), 0.7), fs, 5.0) == 0.0
+    pooled = high_frequency_share(np.stack([slow, fast], -1), fs, 5.0)  # a dim that moves more weighs more
+    assert pooled == pytest.approx(0.2, abs=1e-3)
+
+
+def test_high_frequency_share_refuses_a_cutoff_past_nyquist() -> None:
+    with pytest.raises(
+        ValueError, match=r"cutoff 30 Hz must lie between 0 and the Nyquist frequency 25.0 Hz"
+    ):
+        high_frequency_share(np.zeros((10, 1)), fs=50.0, cutoff_hz=30)

@@ -188,6 +188,25 @@ def test_compare_writes_the_table_and_figures_and_reuses_reports(
     assert (tmp_path / "again" / "delta_a_joint3.png").exists()
 
 
+def test_compare_broad_evaluates_each_run_over_more_episodes_and_tests_the_differences(
+    runs: dict[str, Path], tmp_path: Path
+) -> None:
+    out = tmp_path / "broad"
+    argv = ["compare", str(runs["ppo"]), str(runs["asap"]), "--episodes", "2", "--num-envs", "2"]
+    assert play.main([*argv, "--broad", "--broad-episodes", "4", "--broad-envs", "2", "--out", str(out)]) == 0
+    broad = json.loads((out / "broad.json").read_text())
+    assert [r["method"] for r in broad["runs"]] == ["ppo", "asap"]
+    for run in broad["runs"]:
+        assert len(run["by_type"]["all"]) == 4 and run["levels"] == {}  # reach has no terrain
+    entry = broad["table"]["all"]
+    assert entry["methods"]["ppo"]["episodes"] == 4 and entry["methods"]["asap"]["runs"] == 1
+    pooled = entry["differences"]["sm"]["pooled_episodes"]
+    assert pooled["n_base"] == pooled["n_other"] == 4 and math.isfinite(pooled["p"])
+    assert "| all | PPO | 1 | 4 |" in (out / "broad.md").read_text()
+    with pytest.raises(ValueError, match="--broad-episodes must be at least 1, got 0"):
+        play.main([*argv, "--broad", "--broad-episodes", "0", "--out", str(out)])
+
+
 def test_compare_refuses_unequal_iterations_and_compares_a_chosen_one(
     runs: dict[str, Path], tmp_path: Path
 ) -> None:
