@@ -242,6 +242,19 @@ def check_video_size(width: int, height: int) -> None:
             )
 
 
+VIDEO_EXTENSIONS = (".mp4", ".mkv", ".mov", ".avi")
+"""Containers that take the H.264 stream the video writer makes."""
+
+
+def check_video_path(path: str | None) -> None:
+    if path is None:
+        return
+    if os.path.splitext(path)[1].lower() not in VIDEO_EXTENSIONS:
+        raise ValueError(f"--video {path}: the file must end in one of {', '.join(VIDEO_EXTENSIONS)}")
+    if os.path.isdir(path):
+        raise ValueError(f"--video {path} is a folder; give a file name")
+
+
 def default_video_path(checkpoint: str) -> str:
     stem = os.path.splitext(os.path.basename(checkpoint))[0]
     return os.path.join(os.path.dirname(checkpoint), "videos", f"{stem}.mp4")
@@ -304,10 +317,13 @@ def play(args: argparse.Namespace) -> int:
     want_video = args.video is not None if args.sim2sim else (not args.eval or args.video is not None)
     if want_video:
         check_video_size(args.width, args.height)
+        check_video_path(args.video)
         if not 1.0 <= args.video_quality <= 10.0:
             raise ValueError(f"--video-quality {args.video_quality} must lie between 1 and 10")
     if args.terrain_level is not None and args.sub_terrain is None:
         raise ValueError("--terrain-level picks the row of --sub-terrain's tiles; give --sub-terrain too")
+    if args.terrain_level is not None and args.terrain_level < 0:
+        raise ValueError(f"--terrain-level {args.terrain_level} is off the grid: levels count from 0")
     if args.sim2sim and not args.export:
         return sim2sim(args)
     policy = load_policy(args.checkpoint, args.num_envs, args.device, args.seed, args.observation_noise)

@@ -30,7 +30,12 @@ from asap_robotics.config import EnvConfig, to_jsonable
 from asap_robotics.files import read_json, write_json
 from asap_robotics.rl.config import ALGORITHMS, train_cfg
 from asap_robotics.rl.mini_batches import LAYOUTS, envs_per_trajectory_mini_batch
-from asap_robotics.rl.runner import Runner, checkpoints_newest_first, resume_checkpoint
+from asap_robotics.rl.runner import (
+    Runner,
+    checkpoint_iteration,
+    checkpoints_newest_first,
+    resume_checkpoint,
+)
 from asap_robotics.sim import resolve_device
 
 DEFAULT_TASK = "reach"
@@ -47,6 +52,10 @@ SMOOTHNESS_FLAGS: dict[str, str] = {
     "lambda_t": "temporal weight λT (ASAP, Grad-CAPS: second difference; CAPS: consecutive means)",
     "temporal_form": "form of the Grad-CAPS term L_T",
 }
+
+MAX_SMOOTHNESS_WEIGHT = 1e3
+"""The largest λ a flag takes: the paper's are at most 1 (temporal 1e-2 or below); beyond 1e3 the term is
+all the update sees (a λS of 1e30 gave losses of 7e28 and no learning)."""
 
 MAY_CHANGE_ON_RESUME = (
     "--max-iterations, --save-interval, --device and the speed switches (--step-graph, --compile-step, "
@@ -132,7 +141,10 @@ def check_values(args: argparse.Namespace) -> None:
         raise ValueError(f"--seed must be ≥ 0, got {args.seed}")
     for name in SMOOTHNESS_FLAGS:
         if name != "temporal_form":
-            cli.check_finite_non_negative(flag(name), getattr(args, name))
+            cli.check_finite_non_negative(flag(name), getattr(args, name), at_most=MAX_SMOOTHNESS_WEIGHT)
+    if args.task is not None and args.task not in tasks.TASKS:
+        raise ValueError(f"unknown task {args.task!r}; choose one of: {', '.join(tasks.TASKS)}")
+    cli.check_folder_path("--run-dir", args.run_dir)
     if args.algo is not None and args.algo not in ALGORITHMS:
         raise ValueError(f"unknown algo {args.algo!r}; choose one of: {', '.join(ALGORITHMS)}")
 
@@ -347,6 +359,33 @@ def main(argv: list[str] | None = None) -> int:
     return 130 if runner.interrupted else 0
 
 
+def move_newer_checkpoints_aside(run_dir: str, resumed: str) -> str | None:
+    """Move the checkpoints newer than ``resumed`` into a ``superseded_<date>`` folder of the run.
+
+    Resuming from an older checkpoint starts a new branch; the old branch's newer ``model_N.pt`` files
+    would otherwise sit beside the new ones (where ``compare --iteration N`` picks them up) until the new
+    branch overwrites them. Returns the folder, None when there was nothing newer.
+    """
+    number = checkpoint_iteration(os.path.basename(resumed))
+    newer = [
+        path
+        for path in checkpoints_newest_first(run_dir)
+        if number is not None and (checkpoint_iteration(os.path.basename(path)) or 0) > number
+    ]
+    if not newer:
+        return None
+    folder = os.path.join(run_dir, f"superseded_{datetime.now().strftime('%Y-%m-%d_%H-%M-%S')}")
+    os.makedirs(folder, exist_ok=True)
+    for path in newer:
+        os.replace(path, os.path.join(folder, os.path.basename(path)))
+    names = ", ".join(os.path.basename(p) for p in reversed(newer))
+    print(
+        f"note: moved {names} (newer than {os.path.basename(resumed)}, the old branch) to {folder}",
+        file=sys.stderr,
+    )
+    return folder
+
+
 def train(args: argparse.Namespace) -> Runner:
     """Check the arguments, build the env and the runner, train, and write the run folder."""
     check_values(args)
@@ -370,6 +409,7 @@ def train(args: argparse.Namespace) -> Runner:
         if rank == 0:
             for path, reason in skipped:
                 print(f"warning: skipping {path}, it could not be loaded ({reason})", file=sys.stderr)
+            move_newer_checkpoints_aside(run_dir, resume)
     else:
         config, session = new_run(args, device, world_size)
         run_dir = new_run_dir(args, config)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections.abc import Callable, Mapping
 from typing import NoReturn
@@ -44,7 +45,18 @@ def check_positive(name: str, value: int | None) -> None:
         raise ValueError(f"{name} must be at least 1, got {value}")
 
 
-def check_finite_non_negative(name: str, value: float | None) -> None:
-    """Refuse a weight that is negative, NaN or infinite (``None`` means "not given" and passes)."""
+def check_finite_non_negative(name: str, value: float | None, at_most: float = math.inf) -> None:
+    """Refuse a weight that is negative, NaN, infinite or above ``at_most`` (``None`` means "not given"
+    and passes)."""
     if value is not None and not (math.isfinite(value) and value >= 0.0):
         raise ValueError(f"{name} must be a finite number ≥ 0, got {value}")
+    if value is not None and value > at_most:
+        raise ValueError(f"{name} {value:g} is above {at_most:g}, where it would drown PPO's own loss")
+
+
+def check_folder_path(name: str, path: str | None) -> None:
+    """Refuse a folder argument that names an existing file (``None`` or an empty string: not given)."""
+    if path == "":
+        raise ValueError(f"{name} is empty; give a folder")
+    if path and os.path.exists(path) and not os.path.isdir(path):
+        raise ValueError(f"{name} {path} is a file; give a folder (new or existing)")

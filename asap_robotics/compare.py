@@ -626,13 +626,18 @@ def table_text(rows: list[dict[str, Any]], task: str, protocol: str) -> str:
         if "terrain_level_mean" in rows[0]
         else ""
     )
+    methods = {row["method"] for row in rows}
+    change = (
+        f" The last row is the change from {label(BASELINE)} to {label(METHOD)} in % of "
+        f"{label(BASELINE)}'s value (sm: negative is smoother)."
+        if {BASELINE, METHOD} <= methods
+        else ""
+    )
     return (
         f"{format_table(rows, task)}\n\n"
         f"{protocol}. re and sm: sampled actions, the paper's protocol; \"mean action\": the policy's mean. "
         "Each cell is the mean over runs (one seed each) of the run's mean over its episodes, with the "
-        f"sample std (ddof 1) over runs in parentheses.{training}{paper} The last row is the change from "
-        f"{label(BASELINE)} to {label(METHOD)} in % of {label(BASELINE)}'s value (sm: negative is "
-        "smoother).\n\n"
+        f"sample std (ddof 1) over runs in parentheses.{training}{paper}{change}\n\n"
         "Pooled over all episodes of all runs of a method (as the paper's reference evaluation computes it: "
         "mean and population std over the episodes), sampled actions:\n\n"
         f"{format_pooled_table(rows)}\n"

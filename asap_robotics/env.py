@@ -418,9 +418,9 @@ class Env(VecEnv):
         """Start new episodes in every world on tiles of sub-terrain ``name``, the curriculum frozen there
         (a video or an evaluation of one terrain type, e.g. stairs).
 
-        ``level``: the row (difficulty) of the tiles, clamped to the grid; default the highest start level
-        of training (``EnvConfig.terrain_max_init_level``). On a terrain of random tiles, the envs take the
-        tiles of that type in turn, hardest first, and ``level`` is ignored.
+        ``level``: the row (difficulty) of the tiles, 0 to the grid's last row (another is a ``ValueError``);
+        default the highest start level of training (``EnvConfig.terrain_max_init_level``). On a terrain of
+        random tiles, the envs take the tiles of that type in turn, hardest first, and ``level`` is ignored.
         """
         if self.terrain is None or self.terrain_levels is None:
             raise ValueError(f"sub-terrain {name!r} asked for, but this task has no terrain")
@@ -434,7 +434,10 @@ class Env(VecEnv):
             top = self.terrain.tile_types.shape[0] - 1
             if level is None:
                 level = top if self.cfg.terrain_max_init_level is None else self.cfg.terrain_max_init_level
-            rows, cols = np.full(1, min(max(level, 0), top)), cols[:1]
+                level = min(level, top)
+            elif not 0 <= level <= top:
+                raise ValueError(f"terrain level {level} is off the grid; choose one of 0 to {top}")
+            rows, cols = np.full(1, level), cols[:1]
         else:
             order = np.argsort(-self.terrain.difficulty[rows, cols], kind="stable")
             rows, cols = rows[order], cols[order]

@@ -272,6 +272,9 @@ def test_episodes_can_start_on_one_sub_terrain_type() -> None:
     torch.testing.assert_close(scan.hit_z.median(dim=1).values, expected[:, 2], atol=1e-4, rtol=0)
     with pytest.raises(ValueError, match="unknown sub-terrain 'stairs'; choose one of: pyramid_stairs, "):
         env.start_on_sub_terrain("stairs")
+    for level in (-1, 10):  # the grid's rows are 0-9: refused, not clamped to a level not asked for
+        with pytest.raises(ValueError, match=f"terrain level {level} is off the grid; choose one of 0 to 9"):
+            env.start_on_sub_terrain("pyramid_stairs_inv", level=level)
 
 
 def test_play_differs_from_training_only_in_terrain_and_pushes() -> None:

@@ -87,6 +87,11 @@ def test_table_without_the_baseline_has_no_change_row(bare_task: str) -> None:
     table = format_table(rows, bare_task)
     assert "→" not in table
     assert "| L2C2 | 1 | 2.000 | 0.300 |" in table  # one run: no std over runs
+    assert "last row" not in table_text(rows, bare_task, "reach")  # nor a note announcing the row
+    both = {"ppo": [run_result("ppo", 1, [(2.0, 0.5)])], **sampled}
+    assert "The last row is the change from PPO to ASAP" in table_text(
+        table_rows({"sampled": both, "deterministic": both}, bare_task), bare_task, "reach"
+    )
 
 
 def test_the_terrain_level_a_run_trained_to_is_a_column_read_from_its_checkpoint(

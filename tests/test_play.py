@@ -317,6 +317,7 @@ def test_bad_input_exits_2_with_one_line(runs: dict[str, Path], tmp_path: Path) 
         str(tmp_path / "missing"): "does not exist",
         str(no_config): "has no config.json",
         str(unknown_task): "unknown task 'juggle'; choose one of: reach",
+        str(ROOT / "README.md"): "README.md is not a run folder or a checkpoint",
     }
     for path, expected in cases.items():
         with pytest.raises((ValueError, FileNotFoundError), match=expected):
@@ -327,6 +328,10 @@ def test_bad_input_exits_2_with_one_line(runs: dict[str, Path], tmp_path: Path) 
         play.main([str(runs["ppo"]), "--eval", "--sub-terrain", "pyramid_stairs"])
     with pytest.raises(ValueError, match="--terrain-level picks the row of --sub-terrain's tiles"):
         play.main([str(runs["ppo"]), "--terrain-level", "3"])
+    with pytest.raises(ValueError, match=r"--video out.txt: the file must end in one of \.mp4, \.mkv"):
+        play.main([str(runs["ppo"]), "--video", "out.txt"])
+    with pytest.raises(ValueError, match="--terrain-level -1 is off the grid: levels count from 0"):
+        play.main([str(runs["ppo"]), "--sub-terrain", "pyramid_stairs", "--terrain-level", "-1"])
     with pytest.raises(ValueError, match="--joint 7 is out of range: reach has 7 action dims"):
         play.main(
             ["compare", str(runs["ppo"]), "--joint", "7", "--episodes", "1", "--out", str(tmp_path / "c")]

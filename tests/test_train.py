@@ -208,6 +208,8 @@ def test_bad_input_gives_one_line(tmp_path, args: list[str], message: str) -> No
             "mini_batch_layout 'trajectories' needs at least one env per mini-batch: 2 envs, 4 mini-batches",
         ),
         (["--mini-batch-layout", "episodes"], "argument --mini-batch-layout: invalid choice: 'episodes'"),
+        (["--task", ""], "unknown task ''; choose one of: reach"),
+        (["--algo", "asap", "--lambda-s", "1e30"], "--lambda-s 1e+30 is above 1000, where it would drown"),
     ],
 )
 def test_bad_values_are_refused_before_anything_is_written(tmp_path, args: list[str], message: str) -> None:
@@ -218,6 +220,28 @@ def test_bad_values_are_refused_before_anything_is_written(tmp_path, args: list[
         )
     assert str(error.value).startswith(message) and "\n" not in str(error.value)
     assert not run.exists()
+
+
+def test_resuming_an_older_checkpoint_moves_the_old_branch_aside(tmp_path, capsys) -> None:
+    run = tmp_path / "run"
+    common = ["--num-envs", "8", "--device", "cpu", "--save-interval", "1"]
+    assert train.main([*common, "--max-iterations", "4", "--run-dir", str(run)]) == 0
+    old_branch = {p.name: p.read_bytes() for p in run.glob("model_*.pt") if p.name > "model_1.pt"}
+    assert sorted(old_branch) == ["model_2.pt", "model_3.pt"]
+    capsys.readouterr()
+    assert train.main([*common, "--max-iterations", "3", "--resume", str(run / "model_1.pt")]) == 0
+    (aside,) = run.glob("superseded_*")
+    assert {p.name: p.read_bytes() for p in aside.iterdir()} == old_branch  # moved whole, not rewritten
+    assert "note: moved model_2.pt, model_3.pt (newer than model_1.pt" in capsys.readouterr().err
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_1.pt", "model_2.pt"]
+
+
+def test_a_run_dir_that_is_a_file_is_refused_and_left_alone(tmp_path) -> None:
+    taken = tmp_path / "notes.txt"
+    taken.write_text("mine")
+    with pytest.raises(ValueError, match="is a file; give a folder"):
+        train.main(["--num-envs", "8", "--max-iterations", "1", "--device", "cpu", "--run-dir", str(taken)])
+    assert taken.read_text() == "mine"
 
 
 @pytest.mark.parametrize(("key", "value"), [("obs_dims", {"policy": 99, "critic": 99}), ("algo", "caps")])
@@ -365,6 +389,10 @@ def test_torn_checkpoints_are_named_and_a_run_folder_resumes_from_the_newest_tha
         f"warning: skipping {torn}",
     ]
     assert load_checkpoint(str(run / "model_3.pt"))["iter"] == 4
+    # The files the resume skipped are kept, out of the way of the new branch's.
+    (aside,) = run.glob("superseded_*")
+    assert sorted(p.name for p in aside.iterdir()) == ["model_2.pt", "model_9.pt"]
+    assert not (run / "model_9.pt").exists()
     resumed = read_json(str(run / "config.json"))["resumes"][-1]
     assert resumed["checkpoint"] == good.name and len(resumed["skipped"]) == 2
     # Iteration 3 of the lost part is trained again, not listed twice.

@@ -201,13 +201,19 @@ class ProgressLogger(Logger):
             happened = ", ".join(f"{k.removeprefix(FAULT_PREFIX)} {v}" for k, v in faults.items() if v)
             print(
                 f"it {it + 1:>5}/{total_it}  steps/s {record['steps_per_s']:>9,.0f} "
-                f"(collect {record['collect_steps_per_s']:,.0f})  return {mean_return:8.3f}  "
-                f"ep_len {mean_length:6.1f}  ETA {datetime.timedelta(seconds=int(eta))}"
+                f"(collect {record['collect_steps_per_s']:,.0f})  return {shown(mean_return, 8, 3)}  "
+                f"ep_len {shown(mean_length, 6, 1)}  ETA {datetime.timedelta(seconds=int(eta))}"
                 + (f"  faults: {happened}" if happened else ""),
                 flush=True,
             )
         if self.stop_requested:
             raise TrainingInterrupted
+
+
+def shown(value: float, width: int, decimals: int) -> str:
+    """A progress-line figure; "—" until it exists (no episode has ended yet), so that it does not read
+    as a diverged NaN."""
+    return f"{value:{width}.{decimals}f}" if math.isfinite(value) else f"{'—':>{width}}"
 
 
 class Runner(OnPolicyRunner):
@@ -451,6 +457,10 @@ def read_checkpoint(path: str, map_location: str = "cpu") -> dict:
 def latest_checkpoint(path: str) -> str:
     """A checkpoint file, or the newest ``model_*.pt`` of a run folder; one-line errors otherwise."""
     if os.path.isfile(path):
+        if not path.endswith(".pt"):
+            raise FileNotFoundError(
+                f"{path} is not a run folder or a checkpoint (model_*.pt); give one that train.py wrote"
+            )
         return path
     if os.path.isdir(path):
         found = checkpoints_newest_first(path)
