@@ -130,6 +130,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="run each mini-batch step of the PPO update (every algo's) as one recorded CUDA graph, without "
         "a host sync (default: on with CUDA)",
     )
+    p.add_argument(
+        "--verbose",
+        action="store_true",
+        help="also print what rsl-rl prints as it builds the runner (observation sets, networks)",
+    )
     return p.parse_args(argv)
 
 
@@ -442,7 +447,7 @@ def train(args: argparse.Namespace) -> Runner:
     )
     print(f"env ready in {time.time() - start:.1f} s (first use of a model compiles its kernels)", flush=True)
 
-    runner = Runner(env, cfg, log_dir=run_dir if rank == 0 else None, device=device)
+    runner = Runner(env, cfg, log_dir=run_dir if rank == 0 else None, device=device, verbose=args.verbose)
     if resume:
         runner.load(resume)
         print(f"resumed from {resume} at iteration {runner.current_learning_iteration}", flush=True)

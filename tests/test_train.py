@@ -236,6 +236,17 @@ def test_resuming_an_older_checkpoint_moves_the_old_branch_aside(tmp_path, capsy
     assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_1.pt", "model_2.pt"]
 
 
+def test_the_output_is_the_progress_lines_unless_verbose(tmp_path, capsys) -> None:
+    common = ["--num-envs", "8", "--device", "cpu", "--max-iterations", "1"]
+    assert train.main([*common, "--run-dir", str(tmp_path / "quiet")]) == 0
+    quiet = capsys.readouterr().out
+    assert "it     1/1" in quiet and "return        —" in quiet  # no episode has ended yet: no "nan"
+    for noise in ("Actor Model", "Resolved observation sets", "Storing git diff"):
+        assert noise not in quiet
+    assert train.main([*common, "--run-dir", str(tmp_path / "loud"), "--verbose"]) == 0
+    assert "Actor Model" in capsys.readouterr().out
+
+
 def test_a_run_dir_that_is_a_file_is_refused_and_left_alone(tmp_path) -> None:
     taken = tmp_path / "notes.txt"
     taken.write_text("mine")

@@ -73,6 +73,12 @@ class ProgressLogger(Logger):
         self._recent_lengths = torch.zeros(RECENT_EPISODES + 1, device=self.device)
         self._episodes_done = torch.zeros((), dtype=torch.long, device=self.device)
 
+    def _store_code_state(self) -> list[str]:
+        # rsl-rl announces each git diff it stores in the run folder (and each checkout it finds none
+        # in); the files say it, and the line broke into the progress output.
+        with contextlib.redirect_stdout(io.StringIO()):
+            return super()._store_code_state()
+
     def process_env_step(
         self,
         rewards: torch.Tensor,
@@ -228,13 +234,17 @@ class Runner(OnPolicyRunner):
         log_dir: str | None = None,
         device: str | None = None,
         on_checkpoint: Callable[[], None] | None = None,
+        verbose: bool = False,
     ) -> None:
         """rsl-rl's runner; ``on_checkpoint`` is called at every checkpoint, just before its file is
         written (train.py writes ``metrics.json`` there: the history never lags behind the checkpoints).
 
         ``device`` defaults to the env's: rsl-rl's own default ("cpu") put a CUDA env's policy and update
-        on the CPU, one transfer per step, and made a benchmark's training figure 15x too slow."""
-        super().__init__(env, train_cfg, log_dir=log_dir, device=device or env.device)
+        on the CPU, one transfer per step, and made a benchmark's training figure 15x too slow.
+        ``verbose``: let rsl-rl print the observation sets and the networks as it builds them (twice
+        each, ~40 lines); by default they stay out of the progress output."""
+        with contextlib.nullcontext() if verbose else contextlib.redirect_stdout(io.StringIO()):
+            super().__init__(env, train_cfg, log_dir=log_dir, device=device or env.device)
         self.on_checkpoint = on_checkpoint
         # rsl-rl checks the env's outputs for NaN after every step, a host synchronization each time; the
         # env counts them on the device instead, and the logger checks the counts once per iteration.
