@@ -69,6 +69,8 @@ CUBE_START = (0.5, 0.0, CUBE_EDGE / 2)
 CUBE_FRICTION = 1.0
 TABLE_HALF_SIZE = (0.45, 0.6, 0.02)
 TABLE_CENTER_X = 0.55
+GROUND_HEIGHT = -1.05
+"""Isaac Lab's ground plane, below the table top at z = 0."""
 COLLIDING_ROBOT_BODIES = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 EE_BODY = "panda_hand_tcp"
 """``panda_hand`` + 0.1034 m along its z: Isaac Lab's end-effector frame of the lift task."""
@@ -105,9 +107,42 @@ def scene() -> mujoco.MjModel:
         solimp=(0.95, 0.99, 0.001, 0.5, 2.0),
         rgba=(0.85, 0.2, 0.2, 1.0),
     )
-    add_ground(spec, height=-1.05)
+    add_table_stand(spec)
+    add_ground(spec, height=GROUND_HEIGHT)
     add_lights(spec)
     return spec.compile()
+
+
+def add_table_stand(spec: mujoco.MjSpec) -> None:
+    """What holds the robot and the table up to z = 0 from the floor, drawn only: the pedestal the arm's
+    base stands on (Isaac Lab mounts the arm at the table's edge) and the table's four legs. They take no
+    part in contacts, so the physics is the same with them as without."""
+    colour = (0.35, 0.35, 0.38, 1.0)
+    half_height = -GROUND_HEIGHT / 2
+    spec.worldbody.add_geom(
+        name="robot_pedestal",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=(0.13, 0.13, half_height),
+        pos=(-0.03, 0.0, -half_height),
+        contype=0,
+        conaffinity=0,
+        rgba=colour,
+    )
+    leg_half_height = (-GROUND_HEIGHT - 2 * TABLE_HALF_SIZE[2]) / 2
+    for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
+        spec.worldbody.add_geom(
+            name=f"table_leg_{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=(0.025, 0.025, leg_half_height),
+            pos=(
+                TABLE_CENTER_X + sx * (TABLE_HALF_SIZE[0] - 0.05),
+                sy * (TABLE_HALF_SIZE[1] - 0.05),
+                GROUND_HEIGHT + leg_half_height,
+            ),
+            contype=0,
+            conaffinity=0,
+            rgba=colour,
+        )
 
 
 def observation_terms(noise: bool) -> dict[str, ObservationTerm]:
