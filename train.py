@@ -27,15 +27,10 @@ from rsl_rl.utils import resolve_callable
 import tasks
 from asap_robotics import cli
 from asap_robotics.config import EnvConfig, to_jsonable
-from asap_robotics.files import read_json, write_json
+from asap_robotics.files import checkpoint_iteration, read_json, write_json
 from asap_robotics.rl.config import ALGORITHMS, train_cfg
 from asap_robotics.rl.mini_batches import LAYOUTS, envs_per_trajectory_mini_batch
-from asap_robotics.rl.runner import (
-    Runner,
-    checkpoint_iteration,
-    checkpoints_newest_first,
-    resume_checkpoint,
-)
+from asap_robotics.rl.runner import Runner, checkpoints_newest_first, resume_checkpoint
 from asap_robotics.sim import resolve_device
 
 DEFAULT_TASK = "reach"

@@ -28,6 +28,12 @@ def run(main: Callable[[], int], exit_codes: Mapping[type[Exception], int] | Non
         sys.exit(130)
 
 
+def first_line(error: BaseException) -> str:
+    """The first line of an error's message (its type's name if it has none), for one-line reports."""
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
+
+
 class ArgumentParser(argparse.ArgumentParser):
     """argparse's parser whose errors are a ``ValueError`` (one ``error:`` line through :func:`run`).
 

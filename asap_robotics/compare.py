@@ -56,7 +56,7 @@ from asap_robotics.evaluate import (
     save_report,
     settings,
 )
-from asap_robotics.files import portable_path, read_json, write_json
+from asap_robotics.files import checkpoint_names, portable_path, read_json, write_json
 from asap_robotics.rl.config import ALGORITHM_LABELS, ALGORITHMS, PPOConfig
 from asap_robotics.rl.runner import latest_checkpoint, read_checkpoint
 
@@ -110,18 +110,6 @@ def trained_on(run: str) -> str | None:
         return None
     metrics = read_json(path)
     return metrics.get("device_name") or metrics.get("device")
-
-
-def checkpoint_names(run: str) -> dict[int, str]:
-    """The ``model_N.pt`` files of a run folder by N."""
-    if not os.path.isdir(run):
-        return {}
-    names = {}
-    for name in os.listdir(run):
-        stem = name[len("model_") : -len(".pt")]
-        if name.startswith("model_") and name.endswith(".pt") and stem.isdigit():
-            names[int(stem)] = name
-    return names
 
 
 def select_checkpoint(run: str, iteration: int | None) -> str:

@@ -30,6 +30,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from asap_robotics.cli import first_line
 from asap_robotics.config import EnvConfig
 from asap_robotics.entity import Entity
 from asap_robotics.managers import (
@@ -329,9 +330,8 @@ class Env(VecEnv):
             except Exception as error:
                 # A failed capture leaves torch's CUDA generator in capture mode, so stepping on eagerly
                 # is not safe either (seen on an H100): stop, saying what to do instead.
-                first_line = str(error).splitlines()[0] if str(error) else type(error).__name__
                 raise RuntimeError(
-                    f"recording the env step as a CUDA graph failed ({first_line}); "
+                    f"recording the env step as a CUDA graph failed ({first_line(error)}); "
                     "run with --no-step-graph (capture_step=False)"
                 ) from error
             self._step_graph = graph

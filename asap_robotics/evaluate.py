@@ -39,6 +39,7 @@ from rsl_rl.models import MLPModel
 
 import tasks
 from asap_robotics import metrics
+from asap_robotics.cli import first_line
 from asap_robotics.env import Env
 from asap_robotics.files import portable_path, write_json
 from asap_robotics.rl.runner import Runner, latest_checkpoint
@@ -84,8 +85,7 @@ UNREADABLE_CHECKPOINT = (RuntimeError, EOFError, OSError, pickle.UnpicklingError
 
 def unreadable(checkpoint: str, error: BaseException) -> ValueError:
     """The one-line error for a checkpoint that ``torch.load`` could not read."""
-    first_line = str(error).splitlines()[0] if str(error) else type(error).__name__
-    return ValueError(f"checkpoint {checkpoint} could not be loaded: {first_line}")
+    return ValueError(f"checkpoint {checkpoint} could not be loaded: {first_line(error)}")
 
 
 def read_run_config(checkpoint: str) -> dict[str, Any]:

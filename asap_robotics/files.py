@@ -31,6 +31,20 @@ def resolve_path(path: str) -> str:
     return in_project if os.path.exists(in_project) else os.path.abspath(path)
 
 
+def checkpoint_iteration(name: str) -> int | None:
+    """N of a file named ``model_N.pt`` (rsl-rl's checkpoint after N + 1 iterations); None for any other
+    name."""
+    number = name[len("model_") : -len(".pt")]
+    return int(number) if name.startswith("model_") and name.endswith(".pt") and number.isdigit() else None
+
+
+def checkpoint_names(folder: str) -> dict[int, str]:
+    """The ``model_N.pt`` file names of a run folder by N (empty when there is no such folder)."""
+    if not os.path.isdir(folder):
+        return {}
+    return {n: name for name in os.listdir(folder) if (n := checkpoint_iteration(name)) is not None}
+
+
 def write_json(path: str, data: Any) -> None:
     """Write ``data`` as indented JSON to ``path`` through a temporary file and a rename."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)

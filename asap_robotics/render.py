@@ -26,6 +26,8 @@ import imageio.v2 as imageio
 import mujoco
 import numpy as np
 
+from asap_robotics.cli import first_line
+
 if TYPE_CHECKING:
     from asap_robotics.env import Env
 
@@ -151,8 +153,7 @@ def open_gl_context(width: int, height: int) -> tuple[str, Any]:
             context = module.GLContext(width, height)
             context.make_current()
         except Exception as error:  # a missing library shows up as ImportError, OSError, RuntimeError, ...
-            message = str(error).splitlines()[0] if str(error) else type(error).__name__
-            failures.append(f"{backend}: {message}")
+            failures.append(f"{backend}: {first_line(error)}")
             # A PyOpenGL that was loaded before (by a context that works) must stay: unloading it would
             # pull it from under that context.
             if not opengl_was_loaded:

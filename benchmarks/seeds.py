@@ -45,7 +45,7 @@ from typing import IO, Any
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from asap_robotics.files import write_json  # noqa: E402 (these two are light: no torch, no MuJoCo)
+from asap_robotics.files import checkpoint_iteration, checkpoint_names, write_json  # noqa: E402 (these two are light: no torch, no MuJoCo)
 from asap_robotics.rl.config import ALGORITHMS  # noqa: E402
 
 POLL_S = 2.0
@@ -55,14 +55,8 @@ RUN_FILES = ("config.json", "metrics.json", "train.log")
 
 def newest_checkpoint(run_dir: str) -> tuple[int, str] | None:
     """(N, file name) of the run folder's newest ``model_N.pt``, or None."""
-    if not os.path.isdir(run_dir):
-        return None
-    found = []
-    for name in os.listdir(run_dir):
-        stem = name[len("model_") : -len(".pt")]
-        if name.startswith("model_") and name.endswith(".pt") and stem.isdigit():
-            found.append((int(stem), name))
-    return max(found) if found else None
+    found = checkpoint_names(run_dir)
+    return max(found.items()) if found else None
 
 
 def read_metrics(run_dir: str) -> dict[str, Any]:
@@ -225,9 +219,8 @@ def unpack(archive: str, root: str) -> None:
             if len(parts) == 2:
                 by_run.setdefault(parts[0], []).append(member)
         for name, files in sorted(by_run.items()):
-            archived = [
-                int(m.name.split("/")[1][len("model_") : -len(".pt")]) for m in files if "model_" in m.name
-            ]
+            numbers = (checkpoint_iteration(m.name.split("/")[1]) for m in files)
+            archived = [n for n in numbers if n is not None]
             here = newest_checkpoint(os.path.join(root, name))
             if here is not None and archived and here[0] >= max(archived):
                 print(f"{name}: the root's model_{here[0]}.pt is as far as the archive's; kept", flush=True)

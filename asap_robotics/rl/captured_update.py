@@ -49,6 +49,7 @@ import torch
 from rsl_rl.storage import RolloutStorage
 from torch import nn
 
+from asap_robotics.cli import first_line
 from asap_robotics.rl.mini_batches import PackedRollout
 
 LEARNING_RATE_BOUNDS = (1e-5, 1e-2)
@@ -177,12 +178,6 @@ class StepRecorder(Protocol):
     def record(self, step: Callable[[], None]) -> Callable[[], None]:
         """Record ``step``'s device work without running it; return what replays it. Raises
         :class:`CaptureFailed` when recording fails."""
-
-
-def first_line(error: BaseException) -> str:
-    """The first line of an error's message (its type's name if it has none)."""
-    text = str(error).strip()
-    return text.splitlines()[0] if text else type(error).__name__
 
 
 def root_cause(error: BaseException) -> BaseException:

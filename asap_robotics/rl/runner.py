@@ -28,7 +28,9 @@ import torch
 from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils.logger import Logger
 
+from asap_robotics.cli import first_line
 from asap_robotics.env import Env
+from asap_robotics.files import checkpoint_names
 
 
 class TrainingInterrupted(Exception):
@@ -382,22 +384,9 @@ def check_compatible(saved: dict[str, Any], current: dict[str, Any], path: str) 
             )
 
 
-def first_line(error: BaseException) -> str:
-    """The first line of an error's message (its type's name if it has none)."""
-    text = str(error).strip()
-    return text.splitlines()[0] if text else type(error).__name__
-
-
-def checkpoint_iteration(name: str) -> int | None:
-    """N of a file named ``model_N.pt``; None for any other name."""
-    number = name[len("model_") : -len(".pt")]
-    return int(number) if name.startswith("model_") and name.endswith(".pt") and number.isdigit() else None
-
-
 def checkpoints_newest_first(folder: str) -> list[str]:
     """The ``model_N.pt`` files of a run folder, highest N first."""
-    numbered = [(n, f) for f in os.listdir(folder) if (n := checkpoint_iteration(f)) is not None]
-    return [os.path.join(folder, f) for _, f in sorted(numbered, reverse=True)]
+    return [os.path.join(folder, f) for _, f in sorted(checkpoint_names(folder).items(), reverse=True)]
 
 
 def try_read_checkpoint(path: str, map_location: str = "cpu") -> tuple[dict | None, str]:
