@@ -19,19 +19,18 @@ import sys
 import time
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any
-
-import torch
-from rsl_rl.utils import resolve_callable
+from typing import TYPE_CHECKING, Any
 
 import tasks
 from asap_robotics import cli
-from asap_robotics.config import EnvConfig, to_jsonable
-from asap_robotics.files import checkpoint_iteration, read_json, write_json
-from asap_robotics.rl.config import ALGORITHMS, train_cfg
-from asap_robotics.rl.mini_batches import LAYOUTS, envs_per_trajectory_mini_batch
-from asap_robotics.rl.runner import Runner, checkpoints_newest_first, resume_checkpoint
-from asap_robotics.sim import resolve_device
+from asap_robotics.files import checkpoint_iteration, checkpoint_names, read_json, write_json
+from asap_robotics.rl.config import ALGORITHMS, LAYOUTS, SMOOTHNESS_PARAMETERS, train_cfg
+
+# torch, rsl-rl, MuJoCo-Warp and Warp load only once the arguments have been parsed and checked, so that
+# --help and a bad argument answer in well under a second (heavy_imports, in train()).
+if TYPE_CHECKING:
+    from asap_robotics.config import EnvConfig
+    from asap_robotics.rl.runner import Runner
 
 DEFAULT_TASK = "reach"
 DEFAULT_ALGO = "ppo"
@@ -64,14 +63,17 @@ def flag(name: str) -> str:
 
 
 def algorithm_defaults(algo: str) -> dict[str, Any]:
-    """The keyword arguments of ``algo``'s algorithm class and their defaults, read from its constructor."""
+    """The keyword arguments of ``algo``'s algorithm class and their defaults, read from its constructor
+    (imports the class, and so torch)."""
+    from rsl_rl.utils import resolve_callable
+
     signature = inspect.signature(resolve_callable(ALGORITHMS[algo]["algorithm"]))
     return {name: p.default for name, p in signature.parameters.items() if p.kind is not p.VAR_KEYWORD}
 
 
 def algos_taking(name: str) -> list[str]:
-    """The algos whose algorithm class has a keyword argument ``name``."""
-    return [algo for algo in ALGORITHMS if name in algorithm_defaults(algo)]
+    """The algos whose algorithm class has the smoothness keyword argument ``name``."""
+    return [algo for algo in ALGORITHMS if name in SMOOTHNESS_PARAMETERS[algo]]
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -145,6 +147,8 @@ def check_values(args: argparse.Namespace) -> None:
     if args.task is not None and args.task not in tasks.TASKS:
         raise ValueError(f"unknown task {args.task!r}; choose one of: {', '.join(tasks.TASKS)}")
     cli.check_folder_path("--run-dir", args.run_dir)
+    if not args.resume:  # a resume's algo is the run's, read later
+        smoothness_overrides(args, args.algo or DEFAULT_ALGO)
     if args.algo is not None and args.algo not in ALGORITHMS:
         raise ValueError(f"unknown algo {args.algo!r}; choose one of: {', '.join(ALGORITHMS)}")
 
@@ -153,7 +157,7 @@ def smoothness_overrides(args: argparse.Namespace, algo: str) -> dict[str, Any]:
     """The smoothness flags given, as keyword arguments of ``algo``; an error for one it does not take."""
     given = {name: getattr(args, name) for name in SMOOTHNESS_FLAGS if getattr(args, name) is not None}
     for name in given:
-        if name not in algorithm_defaults(algo):
+        if name not in SMOOTHNESS_PARAMETERS[algo]:
             raise ValueError(
                 f"{flag(name)} is not used by algo {algo}; it is used by {', '.join(algos_taking(name))}"
             )
@@ -193,6 +197,8 @@ def new_run(args: argparse.Namespace, device: str, world_size: int) -> tuple[dic
     cfg = train_cfg(agent, algo, overrides)
     num_envs = args.num_envs or (task.num_envs if on_gpu else CPU_NUM_ENVS)
     if cfg["algorithm"].get("mini_batch_layout") == "trajectories":
+        from asap_robotics.rl.mini_batches import envs_per_trajectory_mini_batch
+
         envs_per_trajectory_mini_batch(num_envs, cfg["algorithm"]["num_mini_batches"])  # one env at least
     seed = agent.seed if args.seed is None else args.seed
     cfg["task"] = name
@@ -303,7 +309,7 @@ def new_run_dir(args: argparse.Namespace, config: dict[str, Any]) -> str:
     else:
         stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
         run_dir = os.path.join("runs", config["task"], f"{stamp}_{config['algo']}_s{config['seed']}")
-    if os.path.isdir(run_dir) and checkpoints_newest_first(run_dir):
+    if checkpoint_names(run_dir):
         raise ValueError(
             f"run folder {run_dir} already holds checkpoints; continue that run with --resume {run_dir}, "
             "or choose another --run-dir"
@@ -354,6 +360,8 @@ class MetricsFile:
 def main(argv: list[str] | None = None) -> int:
     """Train as the command line says; the exit code is 0, or 130 after an interrupt."""
     runner = train(parse_args(argv))
+    import torch
+
     if runner.is_distributed and torch.distributed.is_initialized():
         torch.distributed.destroy_process_group()
     return 130 if runner.interrupted else 0
@@ -368,9 +376,9 @@ def move_newer_checkpoints_aside(run_dir: str, resumed: str) -> str | None:
     """
     number = checkpoint_iteration(os.path.basename(resumed))
     newer = [
-        path
-        for path in checkpoints_newest_first(run_dir)
-        if number is not None and (checkpoint_iteration(os.path.basename(path)) or 0) > number
+        os.path.join(run_dir, name)
+        for n, name in sorted(checkpoint_names(run_dir).items(), reverse=True)
+        if number is not None and n > number
     ]
     if not newer:
         return None
@@ -389,6 +397,12 @@ def move_newer_checkpoints_aside(run_dir: str, resumed: str) -> str | None:
 def train(args: argparse.Namespace) -> Runner:
     """Check the arguments, build the env and the runner, train, and write the run folder."""
     check_values(args)
+    import torch
+
+    from asap_robotics.config import to_jsonable
+    from asap_robotics.rl.runner import Runner, resume_checkpoint
+    from asap_robotics.sim import resolve_device
+
     world_size = int(os.getenv("WORLD_SIZE", "1"))
     rank = int(os.getenv("RANK", "0"))
     device = resolve_device(args.device)

@@ -26,6 +26,7 @@ import imageio.v2 as imageio
 import mujoco
 import numpy as np
 
+from asap_robotics.camera import Camera
 from asap_robotics.cli import first_line
 
 if TYPE_CHECKING:
@@ -37,23 +38,6 @@ NO_OPENGL = "no OpenGL for offscreen rendering: install libegl1 (EGL) or libosme
 
 class RenderError(RuntimeError):
     """Offscreen rendering is not possible on this machine (one line saying what to install)."""
-
-
-@dataclass(frozen=True)
-class Camera:
-    """How a task's video frames its scene: MuJoCo's free camera around a look-at point."""
-
-    lookat: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Point looked at, in the world frame; with ``follow_robot`` an offset from the robot's root body."""
-    distance: float = 2.5
-    """Distance of the camera from the look-at point (m)."""
-    azimuth: float = 135.0
-    """Horizontal angle (deg); 180 looks along -x, i.e. at the front of a robot facing +x."""
-    elevation: float = -20.0
-    """Vertical angle (deg); negative looks down."""
-    follow_robot: bool = False
-    """Move the look-at point with the robot's root body every frame (angles stay fixed in the world), for
-    robots that walk out of a fixed view."""
 
 
 # Markers ---------------------------------------------------------------------------------------------

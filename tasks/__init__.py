@@ -6,7 +6,8 @@ training need to know about a task (its camera, the extra columns of the compari
 dims drive joints) is in its registry entry here, not in tables inside those tools.
 
 :func:`make_env` is the one way an env of a registered task is built: train, play, evaluation and the
-benchmark all go through it.
+benchmark all go through it. Importing the registry loads no simulator (MuJoCo-Warp, Warp, torch), so that
+the command lines can parse and check their arguments in well under a second.
 """
 
 from __future__ import annotations
@@ -15,12 +16,15 @@ import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import ModuleType
+from typing import TYPE_CHECKING
 
-from asap_robotics.config import EnvConfig
-from asap_robotics.env import Env
-from asap_robotics.render import Camera
-from asap_robotics.rl.config import AgentConfig
+from asap_robotics.camera import Camera
 from robots import allegro, anymal_c, franka
+
+if TYPE_CHECKING:
+    from asap_robotics.config import EnvConfig
+    from asap_robotics.env import Env
+    from asap_robotics.rl.config import AgentConfig
 
 
 @dataclass(frozen=True)
@@ -174,6 +178,8 @@ def make_env(
             log interval to the rollout length; tests shrink buffers).
         evaluation: Every curriculum frozen at its start (see :class:`Env`).
     """
+    from asap_robotics.env import Env  # the simulator stack: not needed to name, list or describe tasks
+
     spec = get(task)
     cfg = spec.env_config(play=play)
     if configure is not None:

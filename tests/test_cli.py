@@ -3,10 +3,17 @@ smoothness flags follow the algorithm classes' constructors."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import pytest
 
 import train
 from asap_robotics import cli
+from asap_robotics.rl.config import ALGORITHMS, SMOOTHNESS_PARAMETERS
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def test_argument_errors_are_one_line_value_errors() -> None:
@@ -16,13 +23,37 @@ def test_argument_errors_are_one_line_value_errors() -> None:
         parser.parse_args(["--count", "x"])
 
 
-def test_which_algo_takes_which_flag_comes_from_the_constructors() -> None:
+def test_which_algo_takes_which_flag_is_what_the_constructors_take() -> None:
     assert {name: train.algos_taking(name) for name in train.SMOOTHNESS_FLAGS} == {
         "lambda_s": ["asap", "caps"],
         "lambda_p": ["asap"],
         "lambda_t": ["asap", "caps", "gradcaps"],
         "temporal_form": ["asap", "gradcaps"],
     }
+    # The light table the command line reads, against the algorithm classes themselves.
+    for algo in ALGORITHMS:
+        takes = tuple(name for name in train.SMOOTHNESS_FLAGS if name in train.algorithm_defaults(algo))
+        assert SMOOTHNESS_PARAMETERS[algo] == takes, algo
+
+
+def test_help_and_argument_errors_load_no_simulator_and_no_torch() -> None:
+    """What makes ``train.py --help`` and a bad argument answer in well under a second."""
+    probe = (
+        "import runpy, sys\n"
+        "for argv in (['--help'], ['--task', 'juggle'], ['--num-envs', 'many'], ['--lambda-s', '0.5']):\n"
+        "    sys.argv = ['train.py', *argv]\n"
+        "    try:\n"
+        "        runpy.run_path('train.py', run_name='__main__')\n"
+        "    except SystemExit as exit_:\n"
+        "        assert exit_.code in (0, 2), exit_.code\n"
+        "print(sorted(m for m in ('torch', 'warp', 'mujoco_warp', 'rsl_rl') if m in sys.modules))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().splitlines()[-1] == "[]"
+    assert "error: --lambda-s is not used by algo ppo" in result.stderr
 
 
 def help_entries(text: str) -> dict[str, str]:

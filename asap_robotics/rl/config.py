@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 ALGORITHMS: dict[str, dict[str, str]] = {
     # algo name -> rsl-rl class paths of its algorithm and actor model. PPO runs in the smoothness methods'
@@ -16,6 +16,22 @@ ALGORITHMS: dict[str, dict[str, str]] = {
     "l2c2": {"algorithm": "asap_robotics.rl.baselines:L2C2", "actor": "rsl_rl.models:MLPModel"},
     "gradcaps": {"algorithm": "asap_robotics.rl.baselines:GradCAPS", "actor": "rsl_rl.models:MLPModel"},
 }
+
+SMOOTHNESS_PARAMETERS: dict[str, tuple[str, ...]] = {
+    # algo -> the smoothness keyword arguments of its algorithm class (the command line's λ flags), here so
+    # that train.py can check and explain its flags without importing torch; a test holds it to the
+    # constructors.
+    "ppo": (),
+    "asap": ("lambda_s", "lambda_p", "lambda_t", "temporal_form"),
+    "caps": ("lambda_s", "lambda_t"),
+    "l2c2": (),
+    "gradcaps": ("lambda_t", "temporal_form"),
+}
+
+MiniBatchLayout = Literal["transitions", "trajectories"]
+"""What a PPO mini-batch holds: shuffled transitions (rsl-rl's) or whole env trajectories
+(:mod:`asap_robotics.rl.mini_batches`)."""
+LAYOUTS: tuple[str, ...] = get_args(MiniBatchLayout)
 
 ALGORITHM_LABELS: dict[str, str] = {
     "ppo": "PPO",

@@ -24,15 +24,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal, get_args
+from typing import Any
 
 import torch
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
-MiniBatchLayout = Literal["transitions", "trajectories"]
-
-LAYOUTS: tuple[str, ...] = get_args(MiniBatchLayout)
+from asap_robotics.rl.config import LAYOUTS, MiniBatchLayout
 
 
 def check_layout(layout: str) -> MiniBatchLayout:
