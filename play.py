@@ -33,32 +33,19 @@ import shutil
 import sys
 import time
 from collections.abc import Callable
-
-import mujoco
-import numpy as np
+from typing import TYPE_CHECKING
 
 import tasks
 from asap_robotics import cli
-from asap_robotics.broad_evaluation import broad_evaluation
-from asap_robotics.compare import compare
-from asap_robotics.evaluate import (
-    Policy,
-    default_report_path,
-    evaluate,
-    file_sha256,
-    format_summary,
-    load_policy,
-    read_run_config,
-    rollout,
-    save_report,
-)
-from asap_robotics.export import export_policy
-from asap_robotics.files import write_json
-from asap_robotics.render import EnvRenderer, RenderError, SceneRenderer, video_writer
-from asap_robotics.rl.runner import checkpoints_newest_first, latest_checkpoint, release_checkpoint
+from asap_robotics.files import checkpoint_names, write_json
+from asap_robotics.render import RenderError
+from asap_robotics.sim2sim import DEFAULT_CUTOFF_HZ
 from asap_robotics.sim2sim.delay import latency_seconds
-from asap_robotics.sim2sim.loop import DEFAULT_CUTOFF_HZ, format_sim2sim_summary, open_exported, run_episodes
-from asap_robotics.sim2sim.spec import write_deployment
+
+# torch, MuJoCo-Warp and the evaluation load inside the commands, after the arguments are checked, so that
+# --help and a bad argument answer at once.
+if TYPE_CHECKING:
+    from asap_robotics.evaluate import Policy
 
 
 class ProgressBar:
@@ -290,6 +277,10 @@ def check_sim2sim_args(args: argparse.Namespace) -> None:
 
 def export(policy: Policy, folder: str) -> None:
     """The actor's ONNX and TorchScript files, and deploy.json and scene.mjb, into ``folder``."""
+    from asap_robotics.evaluate import file_sha256
+    from asap_robotics.export import export_policy
+    from asap_robotics.sim2sim.spec import write_deployment
+
     onnx_path, torchscript_path = export_policy(policy.actor, folder)
     source = {
         "checkpoint": policy.checkpoint,
@@ -326,6 +317,16 @@ def play(args: argparse.Namespace) -> int:
         raise ValueError(f"--terrain-level {args.terrain_level} is off the grid: levels count from 0")
     if args.sim2sim and not args.export:
         return sim2sim(args)
+    from asap_robotics.evaluate import (
+        default_report_path,
+        evaluate,
+        format_summary,
+        load_policy,
+        rollout,
+        save_report,
+    )
+    from asap_robotics.render import EnvRenderer, video_writer
+
     policy = load_policy(args.checkpoint, args.num_envs, args.device, args.seed, args.observation_noise)
     env = policy.env
     if args.sub_terrain is not None:
@@ -389,6 +390,14 @@ def play(args: argparse.Namespace) -> int:
 
 def sim2sim(args: argparse.Namespace) -> int:
     """``--sim2sim``: the exported policy on C MuJoCo; a summary, and with ``--video`` an mp4 of it."""
+    import mujoco
+    import numpy as np
+
+    from asap_robotics.evaluate import read_run_config
+    from asap_robotics.render import SceneRenderer, video_writer
+    from asap_robotics.rl.runner import latest_checkpoint
+    from asap_robotics.sim2sim.loop import format_sim2sim_summary, open_exported, run_episodes
+
     checkpoint = os.path.abspath(latest_checkpoint(args.checkpoint))
     config = read_run_config(checkpoint)
     folder = args.export_dir or os.path.dirname(checkpoint)
@@ -435,6 +444,11 @@ def compare_command(args: argparse.Namespace) -> int:
         check_positive(name, getattr(args, name[2:].replace("-", "_")))
     if args.iteration is not None and args.iteration < 0:
         raise ValueError(f"--iteration must be at least 0, got {args.iteration}")
+    from asap_robotics.broad_evaluation import broad_evaluation
+    from asap_robotics.compare import compare
+    from asap_robotics.evaluate import read_run_config
+    from asap_robotics.rl.runner import latest_checkpoint
+
     out = args.out or os.path.join(
         "results", f"compare_{read_run_config(latest_checkpoint(args.runs[0]))['task']}"
     )
@@ -485,6 +499,9 @@ def parse_release_args(argv: list[str]) -> argparse.Namespace:
 
 
 def release_command(args: argparse.Namespace) -> int:
+    from asap_robotics.evaluate import read_run_config
+    from asap_robotics.rl.runner import latest_checkpoint, release_checkpoint
+
     checkpoint = latest_checkpoint(args.run)
     run_dir = os.path.dirname(os.path.abspath(checkpoint))
     read_run_config(checkpoint)  # a checkpoint outside a train.py run folder fails here, in one line
@@ -494,12 +511,11 @@ def release_command(args: argparse.Namespace) -> int:
             f"--out {args.out} is the run's own folder: a release there would replace its checkpoint"
         )
     if os.path.isdir(args.out):
-        others = [
-            p for p in checkpoints_newest_first(args.out) if os.path.basename(p) != os.path.basename(target)
-        ]
+        others = [name for _, name in sorted(checkpoint_names(args.out).items(), reverse=True)]
+        others = [name for name in others if name != os.path.basename(target)]
         if others:
             raise ValueError(
-                f"--out {args.out} already holds {os.path.basename(others[0])}: play would pick the newest "
+                f"--out {args.out} already holds {others[0]}: play would pick the newest "
                 "checkpoint there; give a folder without other checkpoints"
             )
     os.makedirs(args.out, exist_ok=True)

@@ -36,14 +36,31 @@ def test_which_algo_takes_which_flag_is_what_the_constructors_take() -> None:
         assert SMOOTHNESS_PARAMETERS[algo] == takes, algo
 
 
-def test_help_and_argument_errors_load_no_simulator_and_no_torch() -> None:
-    """What makes ``train.py --help`` and a bad argument answer in well under a second."""
+@pytest.mark.parametrize(
+    ("script", "argvs", "said"),
+    [
+        (
+            "train.py",
+            [["--help"], ["--task", "juggle"], ["--num-envs", "many"], ["--lambda-s", "0.5"]],
+            "error: --lambda-s is not used by algo ppo",
+        ),
+        (
+            "play.py",
+            [["--help"], ["compare", "--help"], ["release", "--help"], ["RUN", "--video", "x.txt"]],
+            "error: --video x.txt: the file must end in one of",
+        ),
+    ],
+)
+def test_help_and_argument_errors_load_no_simulator_and_no_torch(
+    script: str, argvs: list[list[str]], said: str
+) -> None:
+    """What makes ``--help`` and a bad argument answer in well under a second."""
     probe = (
         "import runpy, sys\n"
-        "for argv in (['--help'], ['--task', 'juggle'], ['--num-envs', 'many'], ['--lambda-s', '0.5']):\n"
-        "    sys.argv = ['train.py', *argv]\n"
+        f"for argv in {argvs!r}:\n"
+        f"    sys.argv = [{script!r}, *argv]\n"
         "    try:\n"
-        "        runpy.run_path('train.py', run_name='__main__')\n"
+        f"        runpy.run_path({script!r}, run_name='__main__')\n"
         "    except SystemExit as exit_:\n"
         "        assert exit_.code in (0, 2), exit_.code\n"
         "print(sorted(m for m in ('torch', 'warp', 'mujoco_warp', 'rsl_rl') if m in sys.modules))\n"
@@ -53,7 +70,7 @@ def test_help_and_argument_errors_load_no_simulator_and_no_torch() -> None:
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().splitlines()[-1] == "[]"
-    assert "error: --lambda-s is not used by algo ppo" in result.stderr
+    assert said in result.stderr
 
 
 def help_entries(text: str) -> dict[str, str]:

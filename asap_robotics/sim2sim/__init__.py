@@ -11,3 +11,6 @@
 
 ``python play.py RUN --sim2sim`` runs it; ``benchmarks/sim2sim.py`` compares PPO and ASAP across latencies.
 """
+
+DEFAULT_CUTOFF_HZ = 5.0
+"""Where the high-frequency share of action power starts: a tenth of a 50 Hz control rate."""

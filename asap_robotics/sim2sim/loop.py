@@ -30,15 +30,13 @@ import numpy as np
 
 import tasks
 from asap_robotics import metrics
+from asap_robotics.sim2sim import DEFAULT_CUTOFF_HZ
 from asap_robotics.sim2sim.delay import DelayLine, exact_seconds, latency_seconds
 from asap_robotics.sim2sim.deploy import TaskDeploy, build_model
 from asap_robotics.sim2sim.tasks import deploy_class
 
 Policy = Callable[[np.ndarray], np.ndarray]
 """Observation (obs_dim,) -> action (num_actions,)."""
-
-DEFAULT_CUTOFF_HZ = 5.0
-"""The high-frequency share's cutoff: a tenth of a 50 Hz control rate, a sixth of 30 Hz."""
 
 
 class OnnxPolicy:
