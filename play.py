@@ -221,12 +221,19 @@ def check_positive(name: str, value: int | None) -> None:
         raise ValueError(f"{name} must be at least 1, got {value}")
 
 
+MAX_VIDEO_SIDE = 8192
+"""The largest frame side asked of the offscreen buffer: OpenGL renderbuffers stop at 8192 or 16384
+pixels depending on the driver, and a bigger request failed with a traceback from inside MuJoCo."""
+
+
 def check_video_size(width: int, height: int) -> None:
     for name, value in (("--width", width), ("--height", height)):
         if value < 2 or value % 2:
             raise ValueError(
                 f"{name} {value} must be a positive even number of pixels (H.264 needs even sizes)"
             )
+        if value > MAX_VIDEO_SIDE:
+            raise ValueError(f"{name} {value} is more than the offscreen buffer's {MAX_VIDEO_SIDE} pixels")
 
 
 VIDEO_EXTENSIONS = (".mp4", ".mkv", ".mov", ".avi")

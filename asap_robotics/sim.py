@@ -23,6 +23,8 @@ import mujoco_warp as mjw
 import torch
 import warp as wp
 
+from asap_robotics.cli import first_line
+
 if TYPE_CHECKING:
     from asap_robotics.terrain.collision_window import WindowLayout
     from asap_robotics.terrain.window_refill import WindowRefill
@@ -169,9 +171,17 @@ class Simulation:
 
             batched += [f for f in BATCHED_FIELDS if f not in batched]
         with wp.ScopedDevice(self.wp_device):
-            with _collisions_moved(model, collision_window.layout if collision_window else None):
-                self.wp_model = mjw.put_model(model, batch_sizes=dict.fromkeys(batched, num_worlds))
-            self.wp_data = mjw.make_data(model, nworld=num_worlds, nconmax=nconmax, njmax=njmax)
+            try:
+                with _collisions_moved(model, collision_window.layout if collision_window else None):
+                    self.wp_model = mjw.put_model(model, batch_sizes=dict.fromkeys(batched, num_worlds))
+                self.wp_data = mjw.make_data(model, nworld=num_worlds, nconmax=nconmax, njmax=njmax)
+            except (RuntimeError, MemoryError) as error:
+                if isinstance(error, RuntimeError) and "Failed to allocate" not in str(error):
+                    raise
+                raise ValueError(
+                    f"{num_worlds} worlds do not fit the memory of {self.wp_device} ({first_line(error)}); "
+                    "lower --num-envs"
+                ) from None
             if collision_window is not None:
                 collision_window.bind(self.wp_model, self.wp_data)
             # The device would print a line per overflowing world and substep; the env counts the

@@ -324,6 +324,8 @@ def test_bad_input_exits_2_with_one_line(runs: dict[str, Path], tmp_path: Path) 
             play.main([path, "--eval"])
     with pytest.raises(ValueError, match="--width 161 must be a positive even number"):
         play.main([str(runs["ppo"]), "--width", "161"])
+    with pytest.raises(ValueError, match="--height 20000 is more than the offscreen buffer's 8192 pixels"):
+        play.main([str(runs["ppo"]), "--height", "20000"])
     with pytest.raises(ValueError, match="sub-terrain 'pyramid_stairs' asked for, but this task has no"):
         play.main([str(runs["ppo"]), "--eval", "--sub-terrain", "pyramid_stairs"])
     with pytest.raises(ValueError, match="--terrain-level picks the row of --sub-terrain's tiles"):

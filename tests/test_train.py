@@ -7,6 +7,7 @@ import json
 import math
 import os
 import re
+import resource
 import signal
 import subprocess
 import sys
@@ -245,6 +246,26 @@ def test_the_output_is_the_progress_lines_unless_verbose(tmp_path, capsys) -> No
         assert noise not in quiet
     assert train.main([*common, "--run-dir", str(tmp_path / "loud"), "--verbose"]) == 0
     assert "Actor Model" in capsys.readouterr().out
+
+
+def test_an_env_count_the_memory_cannot_hold_is_one_line_naming_the_flag(tmp_path) -> None:
+    def cap_address_space() -> None:  # the same on any machine: what does not fit 16 GB
+        resource.setrlimit(resource.RLIMIT_AS, (16 * 2**30, 16 * 2**30))
+
+    run = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "train.py", "--num-envs", str(10**9), "--device", "cpu", "--run-dir", str(run)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        preexec_fn=cap_address_space,
+    )
+    assert result.returncode == 2, result.stderr
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: 1000000000 worlds do not fit the memory of cpu (Failed to allocate")
+    assert last.endswith("lower --num-envs") and "Traceback" not in result.stderr
+    assert not run.exists()
 
 
 def test_a_run_dir_that_is_a_file_is_refused_and_left_alone(tmp_path) -> None:
