@@ -30,7 +30,14 @@ from asap_robotics.rl.config import ALGORITHMS, LAYOUTS, SMOOTHNESS_PARAMETERS, 
 # --help and a bad argument answer in well under a second (heavy_imports, in train()).
 if TYPE_CHECKING:
     from asap_robotics.config import EnvConfig
+    from asap_robotics.env import Env
     from asap_robotics.rl.runner import Runner
+    from asap_robotics.training_video import TrainingVideo
+
+VIDEO_INTERVAL = 100
+"""Iterations between the starts of two training videos (Isaac Lab: 2000 env steps, ~83 iterations)."""
+VIDEO_LENGTH = 200
+"""Env steps per training video (Isaac Lab's default)."""
 
 DEFAULT_TASK = "reach"
 DEFAULT_ALGO = "ppo"
@@ -128,16 +135,34 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "a host sync (default: on with CUDA)",
     )
     p.add_argument(
+        "--video",
+        action="store_true",
+        help="record world 0 for --video-length steps every --video-interval iterations into "
+        "<run>/videos/iteration_<N>.mp4 (only those steps are slower)",
+    )
+    p.add_argument(
+        "--video-interval",
+        type=int,
+        help=f"iterations between the starts of two videos (default {VIDEO_INTERVAL})",
+    )
+    p.add_argument("--video-length", type=int, help=f"env steps per video (default {VIDEO_LENGTH})")
+    p.add_argument(
         "--verbose",
         action="store_true",
         help="also print what rsl-rl prints as it builds the runner (observation sets, networks)",
     )
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    for name, default in (("video_interval", VIDEO_INTERVAL), ("video_length", VIDEO_LENGTH)):
+        if getattr(args, name) is not None and not args.video:
+            raise ValueError(f"{flag(name)} sets up --video; add --video")
+        if getattr(args, name) is None:
+            setattr(args, name, default)
+    return args
 
 
 def check_values(args: argparse.Namespace) -> None:
     """One-line errors for values no run can take, before anything is built or written."""
-    for name in ("num_envs", "max_iterations", "save_interval"):
+    for name in ("num_envs", "max_iterations", "save_interval", "video_interval", "video_length"):
         cli.check_positive(flag(name), getattr(args, name))
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed must be ≥ 0, got {args.seed}")
@@ -492,16 +517,46 @@ def train(args: argparse.Namespace) -> Runner:
         }
         metrics = MetricsFile.for_session(run_dir, fields, session.iteration if resume else None)
 
+    video = training_video(args, env, config["task"], run_dir, cfg["num_steps_per_env"], session.iteration)
     train_start = time.time()
     if metrics is not None:
         runner.on_checkpoint = lambda: metrics.write(runner, time.time() - train_start)
-    runner.learn_until(session.max_iterations)
+    try:
+        runner.learn_until(session.max_iterations)
+    finally:
+        if video is not None:
+            video.close()
     wall = time.time() - train_start
 
     if metrics is not None:
         metrics.write(runner, wall, finished=not runner.interrupted)
+        if video is not None and video.written:
+            print(f"wrote {len(video.written)} video(s) to {os.path.dirname(video.written[0])}")
         print(f"{'stopped' if runner.interrupted else 'done'} after {wall:.0f} s; run folder {run_dir}")
     return runner
+
+
+def training_video(
+    args: argparse.Namespace, env: Env, task: str, run_dir: str, steps_per_iteration: int, iteration: int
+) -> TrainingVideo | None:
+    """``--video``: world 0 recorded every ``--video-interval`` iterations (the main process only)."""
+    if not args.video or int(os.getenv("RANK", "0")) != 0:
+        return None
+    from asap_robotics.render import RenderError
+    from asap_robotics.training_video import TrainingVideo
+
+    try:
+        return TrainingVideo(
+            env,
+            tasks.get(task).camera,
+            os.path.join(run_dir, "videos"),
+            args.video_interval,
+            args.video_length,
+            steps_per_iteration,
+            first_iteration=iteration,
+        )
+    except RenderError as error:
+        raise ValueError(f"--video: {error}") from None
 
 
 if __name__ == "__main__":

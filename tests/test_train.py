@@ -268,6 +268,25 @@ def test_an_env_count_the_memory_cannot_hold_is_one_line_naming_the_flag(tmp_pat
     assert not run.exists()
 
 
+def test_video_while_training_records_world_0_every_interval(tmp_path) -> None:
+    import imageio.v2 as imageio
+
+    run = tmp_path / "run"
+    argv = ["--num-envs", "4", "--device", "cpu", "--max-iterations", "3", "--run-dir", str(run)]
+    assert train.main([*argv, "--video", "--video-interval", "2", "--video-length", "30"]) == 0
+    # Iterations 0 and 2 start a recording; the first runs 30 of its 24 steps into iteration 1.
+    videos = sorted(p.name for p in (run / "videos").iterdir())
+    assert videos == ["iteration_0.mp4", "iteration_2.mp4"]
+    for name, frames in (("iteration_0.mp4", 30), ("iteration_2.mp4", 24)):  # training ends at 3 × 24
+        reader = imageio.get_reader(str(run / "videos" / name))
+        images = [image for image in reader]  # not list(): it asks len(), inf for an mp4
+        reader.close()
+        assert len(images) == frames and images[0].shape == (480, 640, 3)
+        assert len({image.tobytes() for image in images}) > 1  # the arm moves
+    with pytest.raises(ValueError, match="--video-interval sets up --video; add --video"):
+        train.main([*argv, "--video-interval", "2"])
+
+
 def test_a_run_dir_that_is_a_file_is_refused_and_left_alone(tmp_path) -> None:
     taken = tmp_path / "notes.txt"
     taken.write_text("mine")
