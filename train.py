@@ -426,11 +426,12 @@ def train(args: argparse.Namespace) -> Runner:
 
     from asap_robotics.config import to_jsonable
     from asap_robotics.rl.runner import Runner, resume_checkpoint
-    from asap_robotics.sim import resolve_device
+    from asap_robotics.sim import resolve_device, use_cpu_threads
 
     world_size = int(os.getenv("WORLD_SIZE", "1"))
     rank = int(os.getenv("RANK", "0"))
     device = resolve_device(args.device)
+    use_cpu_threads(device)
     if world_size > 1 and device.startswith("cuda"):
         device = f"cuda:{int(os.getenv('LOCAL_RANK', '0'))}"
         torch.cuda.set_device(device)

@@ -43,6 +43,7 @@ from asap_robotics.cli import first_line
 from asap_robotics.env import Env
 from asap_robotics.files import portable_path, write_json
 from asap_robotics.rl.runner import Runner, latest_checkpoint
+from asap_robotics.sim import use_cpu_threads
 
 SM_FS = 1.0  # the paper evaluates sm in cycles per step
 REPORT_VERSION = 4  # 4: the training env, noise switch on by default; older reports are recomputed
@@ -147,6 +148,7 @@ def load_policy(
     # The reward is a fresh env's, as in the paper's evaluation: its curriculum has not advanced, so the
     # penalties have their initial weights. They are frozen there, so that a long evaluation does not
     # cross a curriculum step (reach's comes at 4500 steps).
+    use_cpu_threads(env.device)
     actor = runner.get_inference_policy(device=env.device)
     return Policy(checkpoint, os.path.dirname(checkpoint), config, env, runner, actor, observation_noise)
 

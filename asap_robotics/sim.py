@@ -71,6 +71,18 @@ bitmask and goes on without what did not fit; the solver's iteration limits (als
 overflows and are not counted."""
 
 
+CPU_TORCH_THREADS = 1
+"""torch's threads on the CPU path when ``OMP_NUM_THREADS`` does not say. The networks are small and
+Warp's CPU device steps on one core; on the 2-core machine, with another job on the other core, reach
+trained at 0.65 s an iteration with one thread and 1.87 s with torch's default of two."""
+
+
+def use_cpu_threads(device: str) -> None:
+    """On the CPU, run torch on :data:`CPU_TORCH_THREADS` threads unless ``OMP_NUM_THREADS`` is set."""
+    if device == "cpu" and "OMP_NUM_THREADS" not in os.environ:
+        torch.set_num_threads(CPU_TORCH_THREADS)
+
+
 def resolve_device(device: str) -> str:
     """Map ``"auto"`` / ``"cpu"`` / ``"cuda"`` / ``"cuda:N"`` to a concrete torch device string.
 

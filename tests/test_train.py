@@ -24,6 +24,7 @@ from asap_robotics.evaluate import load_policy
 from asap_robotics.files import read_json
 from asap_robotics.rl.config import ALGORITHMS, train_cfg
 from asap_robotics.rl.runner import Runner, latest_checkpoint
+from asap_robotics.sim import use_cpu_threads
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -279,12 +280,28 @@ def test_video_while_training_records_world_0_every_interval(tmp_path) -> None:
     assert videos == ["iteration_0.mp4", "iteration_2.mp4"]
     for name, frames in (("iteration_0.mp4", 30), ("iteration_2.mp4", 24)):  # training ends at 3 × 24
         reader = imageio.get_reader(str(run / "videos" / name))
-        images = [image for image in reader]  # not list(): it asks len(), inf for an mp4
+        images = list(reader.iter_data())  # not list(reader): it asks len(), inf for an mp4
         reader.close()
         assert len(images) == frames and images[0].shape == (480, 640, 3)
         assert len({image.tobytes() for image in images}) > 1  # the arm moves
     with pytest.raises(ValueError, match="--video-interval sets up --video; add --video"):
         train.main([*argv, "--video-interval", "2"])
+
+
+def test_the_cpu_path_runs_torch_on_one_thread_unless_omp_num_threads_says(monkeypatch) -> None:
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        monkeypatch.setenv("OMP_NUM_THREADS", "2")
+        use_cpu_threads("cpu")
+        assert torch.get_num_threads() == 2  # the user's choice stands
+        monkeypatch.delenv("OMP_NUM_THREADS")
+        use_cpu_threads("cuda:0")
+        assert torch.get_num_threads() == 2  # the GPU path is not touched
+        use_cpu_threads("cpu")
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_a_run_dir_that_is_a_file_is_refused_and_left_alone(tmp_path) -> None:
