@@ -90,14 +90,13 @@ def test_columns_follow_the_proportions_and_rows_the_difficulty() -> None:
     assert ((terrain.difficulty >= rows / 10) & (terrain.difficulty < (rows + 1) / 10)).all()
 
 
-def test_box_count(capsys: pytest.CaptureFixture[str]) -> None:
+def test_box_count() -> None:
     terrain = generate_terrain(rough_terrain_config())
     stair_tiles = 10 * COLUMN_COUNTS["pyramid_stairs"]
     # A pyramid is one stacked box per level (steps + platform); a pit four per level and its border.
     assert terrain.num_boxes == stair_tiles * (STEPS + 1) + stair_tiles * 4 * (STEPS + 1) == 1400
     assert len(terrain.geom_names) == 200 + 4 + terrain.num_boxes  # a heightfield per tile, the border
-    with capsys.disabled():
-        print(f"\nrough terrain 10 x 20: {terrain.num_boxes} boxes, heightfields {terrain.heights.shape}")
+    print(f"rough terrain 10 x 20: {terrain.num_boxes} boxes, heightfields {terrain.heights.shape}")  # -s
 
 
 def test_height_at_matches_mujoco_rays(rough: tuple[Terrain, mujoco.MjModel, mujoco.MjData]) -> None:
@@ -209,9 +208,7 @@ def test_geom_group_bits_and_friction_reach_the_model() -> None:
     np.testing.assert_allclose(model.geom_friction[ids], np.tile([0.7, 0.01, 0.001], (len(ids), 1)))
 
 
-def test_a_dropped_sphere_rests_on_the_formula(
-    rough: tuple[Terrain, mujoco.MjModel, mujoco.MjData], capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_a_dropped_sphere_rests_on_the_formula(rough: tuple[Terrain, mujoco.MjModel, mujoco.MjData]) -> None:
     """C MuJoCo's contact rests a sphere on stair treads (boxes) and on the heightfield at the formula."""
     terrain, _, _ = rough
     radius = 0.03  # ANYmal's foot
@@ -242,11 +239,8 @@ def test_a_dropped_sphere_rests_on_the_formula(
     rest = data.qpos.reshape(-1, 7)[:, :3]
     expected = terrain.height_at(rest[:, 0], rest[:, 1]) + radius
     drift = np.linalg.norm(rest[:, :2] - np.array(list(places.values())), axis=1)
-    with capsys.disabled():
-        for name, z, want, moved in zip(places, rest[:, 2], expected, drift, strict=True):
-            print(
-                f"\nsphere on {name}: {1e3 * (z - want):+.2f} mm off the formula, moved {1e3 * moved:.1f} mm"
-            )
+    for name, z, want, moved in zip(places, rest[:, 2], expected, drift, strict=True):  # shown with -s
+        print(f"sphere on {name}: {1e3 * (z - want):+.2f} mm off the formula, moved {1e3 * moved:.1f} mm")
     np.testing.assert_allclose(rest[:, 2], expected, atol=2e-3)  # MuJoCo's soft contact sinks it a little
     # On the heightfield a free sphere creeps (contact points a few mm off centre roll it), but stays put.
     assert drift.max() < 0.02
