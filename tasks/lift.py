@@ -202,6 +202,7 @@ def env_config(play: bool = False, joint_noise: bool = True, randomize: bool = T
                 pos_x=(0.4, 0.6),
                 pos_y=(-0.25, 0.25),
                 pos_z=(0.25, 0.5),
+                track_orientation=False,
             )
         },
         observations={

@@ -41,6 +41,8 @@ def test_layout_matches_isaac_lab_lift() -> None:
     diff = (obs["policy"] - obs["critic"]).abs()
     assert 0.0 < diff[:, :18].max() <= 0.01 + 1e-6
     assert diff[:, 18:].max() == 0.0
+    # The command is a position: its evaluation reports no orientation error (reach's pose command does).
+    assert list(env.commands["object_pose"].metrics) == ["position_error"]
 
 
 def test_binary_gripper_closes_on_negative_actions() -> None:

@@ -86,6 +86,9 @@ class UniformPoseCommandConfig(CommandConfig):
     """Range of the target pitch (rad)."""
     yaw: tuple[float, float] = (0.0, 0.0)
     """Range of the target yaw (rad)."""
+    track_orientation: bool = True
+    """Whether the task asks for the orientation too: measured (``orientation_error``) only then. Lift's
+    command is a position; its quaternion stays the identity and no reward reads it."""
 
     def build(self, env: EnvView, name: str) -> UniformPoseCommand:
         return UniformPoseCommand(self, env)
@@ -102,10 +105,9 @@ class UniformPoseCommand(Command):
         self.body_id = env.sim.body_id(cfg.body)
         self.command = torch.zeros(env.num_envs, 7, device=env.device)
         self.command[:, 3] = 1.0
-        self.metrics = {
-            "position_error": torch.zeros(env.num_envs, device=env.device),
-            "orientation_error": torch.zeros(env.num_envs, device=env.device),
-        }
+        self.metrics = {"position_error": torch.zeros(env.num_envs, device=env.device)}
+        if cfg.track_orientation:
+            self.metrics["orientation_error"] = torch.zeros(env.num_envs, device=env.device)
 
         ranges = torch.tensor(
             [cfg.pos_x, cfg.pos_y, cfg.pos_z, cfg.roll, cfg.pitch, cfg.yaw], device=env.device
@@ -142,7 +144,8 @@ class UniformPoseCommand(Command):
         pos = self.env.sim.xpos[:, self.body_id]
         quat = self.env.sim.xquat[:, self.body_id]
         self.metrics["position_error"] = (pos - target_pos).norm(dim=-1)
-        self.metrics["orientation_error"] = rot.quat_error_magnitude(quat, target_quat)
+        if self.cfg.track_orientation:
+            self.metrics["orientation_error"] = rot.quat_error_magnitude(quat, target_quat)
 
 
 @dataclass
