@@ -19,7 +19,6 @@ import math
 import os
 import sys
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import imageio.v2 as imageio
@@ -28,6 +27,7 @@ import numpy as np
 
 from asap_robotics.camera import Camera
 from asap_robotics.cli import first_line
+from asap_robotics.markers import Marker
 
 if TYPE_CHECKING:
     from asap_robotics.env import Env
@@ -43,63 +43,9 @@ class RenderError(RuntimeError):
 # Markers ---------------------------------------------------------------------------------------------
 
 
-@dataclass
-class Marker:
-    """A visual geom added to the render scene (never to the physics model)."""
-
-    type: mujoco.mjtGeom
-    size: tuple[float, float, float]
-    pos: np.ndarray
-    mat: np.ndarray
-    """(3, 3) orientation; for a connector (``start``/``end`` set) it is ignored."""
-    rgba: tuple[float, float, float, float]
-    start: np.ndarray | None = None
-    end: np.ndarray | None = None
-    """Segment ends of a capsule connector (axes of a frame), in the world frame."""
-
-
-GOAL_RGBA = (1.0, 0.55, 0.1, 0.6)
-AXIS_RGBA = ((0.9, 0.15, 0.15, 1.0), (0.15, 0.8, 0.15, 1.0), (0.15, 0.35, 0.95, 1.0))
-
-
-def frame_markers(pos: np.ndarray, quat: np.ndarray, length: float, width: float) -> list[Marker]:
-    """Three capsules along the x (red), y (green) and z (blue) axes of the pose (pos, quat wxyz)."""
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, quat.astype(np.float64))
-    axes = mat.reshape(3, 3).T  # rows: the frame's axes in the world frame
-    return [
-        Marker(mujoco.mjtGeom.mjGEOM_CAPSULE, (width, 0, 0), pos, np.eye(3), rgba, pos, pos + length * axis)
-        for axis, rgba in zip(axes, AXIS_RGBA, strict=True)
-    ]
-
-
 def command_markers(env: Env, world: int, data: mujoco.MjData) -> list[Marker]:
-    """Markers of the env's commands in one world, whose state ``data`` holds.
-
-    A pose command (one with ``target_pose_w()``, like reach's ``ee_pose``) shows its goal as a sphere with
-    a frame (a box, for commands whose config names a ``marker_half_size``: an object's goal orientation),
-    and the pose of the commanded body as a thinner frame, so the error can be seen in the video.
-    """
-    markers: list[Marker] = []
-    for command in env.commands.values():
-        if not hasattr(command, "target_pose_w"):
-            continue
-        goal_pos, goal_quat = (x[world].detach().cpu().numpy() for x in command.target_pose_w())
-        half_size = getattr(command.cfg, "marker_half_size", None)
-        if half_size is None:
-            markers.append(
-                Marker(mujoco.mjtGeom.mjGEOM_SPHERE, (0.025, 0, 0), goal_pos, np.eye(3), GOAL_RGBA)
-            )
-        else:  # an object to turn: its goal orientation as a box of its size
-            mat = np.zeros(9)
-            mujoco.mju_quat2Mat(mat, goal_quat.astype(np.float64))
-            size = (half_size,) * 3
-            markers.append(Marker(mujoco.mjtGeom.mjGEOM_BOX, size, goal_pos, mat.reshape(3, 3), GOAL_RGBA))
-        markers += frame_markers(goal_pos, goal_quat, length=0.1, width=0.006)
-        body = getattr(command, "body_id", None)
-        if body is not None:
-            markers += frame_markers(data.xpos[body], data.xquat[body], length=0.07, width=0.003)
-    return markers
+    """What the env's commands draw in one world (``Command.markers``), whose state ``data`` holds."""
+    return [marker for command in env.commands.values() for marker in command.markers(world, data)]
 
 
 # OpenGL context -----------------------------------------------------------------------------------

@@ -10,10 +10,12 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import mujoco
 import torch
 
 from asap_robotics import rotations as rot
 from asap_robotics.config import CommandConfig
+from asap_robotics.markers import Marker, frame_markers, goal_markers, velocity_markers
 
 if TYPE_CHECKING:
     from asap_robotics.env_view import EnvView
@@ -64,6 +66,20 @@ class Command:
 
     def update_metrics(self) -> None:
         """Measure how far the state is from the goal (the env calls it after the physics, before resets)."""
+
+    def markers(self, world: int, data: mujoco.MjData) -> list[Marker]:
+        """What a video draws of this command in ``world``, whose state ``data`` holds (nothing here)."""
+        return []
+
+
+def pose_markers(
+    goal: tuple[torch.Tensor, torch.Tensor], world: int, data: mujoco.MjData, body_id: int, box: float | None
+) -> list[Marker]:
+    """A pose goal (positions, quaternions of every world) and, thinner, the frame of the body that should
+    reach it, so that a video shows the error."""
+    goal_pos, goal_quat = (x[world].detach().cpu().numpy() for x in goal)
+    body = frame_markers(data.xpos[body_id], data.xquat[body_id], length=0.07, width=0.003)
+    return goal_markers(goal_pos, goal_quat, box_half_size=box) + body
 
 
 @dataclass
@@ -138,6 +154,9 @@ class UniformPoseCommand(Command):
     def target_quat_w(self) -> torch.Tensor:
         """(num_envs, 4) target orientation in the world."""
         return rot.quat_mul(self.entity.root_quat_w, self.command[:, 3:])
+
+    def markers(self, world: int, data: mujoco.MjData) -> list[Marker]:
+        return pose_markers(self.target_pose_w(), world, data, self.body_id, box=None)
 
     def update_metrics(self) -> None:
         target_pos, target_quat = self.target_pose_w()
@@ -233,6 +252,9 @@ class InHandReOrientationCommand(Command):
         """Where videos draw the goal: beside the hand at the marker offset, with the goal orientation."""
         return self.command[:, :3] + self.object.origins + self._marker_offset, self.command[:, 3:]
 
+    def markers(self, world: int, data: mujoco.MjData) -> list[Marker]:
+        return pose_markers(self.target_pose_w(), world, data, self.body_id, box=self.cfg.marker_half_size)
+
 
 @dataclass
 class UniformVelocityCommandConfig(CommandConfig):
@@ -320,3 +342,13 @@ class UniformVelocityCommand(Command):
         velocity_b = rot.quat_apply_inverse(self.entity.root_quat_w, self.entity.root_lin_vel_w)
         self.metrics["error_vel_xy"] = (self.command[:, :2] - velocity_b[:, :2]).norm(dim=-1)
         self.metrics["error_vel_yaw"] = (self.command[:, 2] - self.entity.root_ang_vel_b[:, 2]).abs()
+
+    def markers(self, world: int, data: mujoco.MjData) -> list[Marker]:
+        """The commanded planar velocity (green; vx, vy turned by the base's heading) and the base's own
+        (blue), as arrows above the robot."""
+        planar = torch.zeros(3, device=self.env.device)
+        planar[:2] = self.command[world, :2]
+        heading = rot.yaw_quat(self.entity.root_quat_w[world : world + 1])
+        commanded = rot.quat_apply(heading, planar.unsqueeze(0))[0].detach().cpu().numpy()
+        actual = self.entity.root_lin_vel_w[world].detach().cpu().numpy()
+        return velocity_markers(data.xpos[self.entity.root_body_id], commanded, actual)

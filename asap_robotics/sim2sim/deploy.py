@@ -27,7 +27,7 @@ from asap_robotics.config import (
     ObservationGroup,
     UniformNoise,
 )
-from asap_robotics.render import Marker
+from asap_robotics.markers import Marker
 from asap_robotics.sensors import ContactSensorConfig, HeightScanConfig, SensorConfig
 from asap_robotics.terrain import Terrain, generate_terrain
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from asap_robotics import mdp
 from asap_robotics.config import EnvConfig
-from asap_robotics.render import Marker, frame_markers
+from asap_robotics.markers import Marker, frame_markers, goal_markers, velocity_markers
 from asap_robotics.sensors import ContactSensorConfig, HeightScanConfig
 from asap_robotics.sim2sim.deploy import (
     ContactTracker,
@@ -40,20 +40,6 @@ from asap_robotics.sim2sim.deploy import (
     wrap_to_pi,
 )
 from asap_robotics.terrain import Terrain
-
-GOAL_RGBA = (1.0, 0.55, 0.1, 0.6)
-
-
-def goal_markers(position: np.ndarray, quat: np.ndarray, box_half_size: float | None = None) -> list[Marker]:
-    """A goal as the training videos draw it: a sphere (or a box of the object's size) and its frame."""
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, quat)
-    if box_half_size is None:
-        shape = Marker(mujoco.mjtGeom.mjGEOM_SPHERE, (0.025, 0, 0), position, np.eye(3), GOAL_RGBA)
-    else:
-        size = (box_half_size,) * 3
-        shape = Marker(mujoco.mjtGeom.mjGEOM_BOX, size, position, mat.reshape(3, 3), GOAL_RGBA)
-    return [shape, *frame_markers(position, quat, length=0.1, width=0.006)]
 
 
 class Reach(TaskDeploy):
@@ -302,6 +288,15 @@ class AnymalRough(TaskDeploy):
             self.command[2] = np.clip(yaw_rate, *cfg.ang_vel_z)
         if self.standing:
             self.command[:] = 0.0
+
+    def markers(self, d: mujoco.MjData) -> list[Marker]:
+        forward = d.xmat[self.base.id].reshape(3, 3)[:, 0]
+        yaw = math.atan2(forward[1], forward[0])  # the command's vx, vy are in the base's heading frame
+        vx, vy = self.command[:2]
+        commanded = np.array(
+            [math.cos(yaw) * vx - math.sin(yaw) * vy, math.sin(yaw) * vx + math.cos(yaw) * vy]
+        )
+        return velocity_markers(self.base.pos(d), commanded, self.base.lin_vel_w(d))
 
     def base_velocities(self, d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """Linear and angular velocity of the base in its own frame."""
