@@ -401,7 +401,7 @@ def sim2sim(args: argparse.Namespace) -> int:
     import numpy as np
 
     from asap_robotics.evaluate import read_run_config
-    from asap_robotics.render import SceneRenderer, video_writer
+    from asap_robotics.render import TERRAIN_VIEW_RADIUS_M, SceneRenderer, video_writer
     from asap_robotics.rl.runner import latest_checkpoint
     from asap_robotics.sim2sim.loop import format_sim2sim_summary, open_exported, run_episodes
 
@@ -420,7 +420,8 @@ def sim2sim(args: argparse.Namespace) -> int:
     if args.video is None:
         report = run_episodes(sim, num_episodes, cutoff, args.steps)
     else:
-        renderer = SceneRenderer(sim.model, args.width, args.height)
+        view_radius = TERRAIN_VIEW_RADIUS_M if sim.deploy.terrain is not None else None
+        renderer = SceneRenderer(sim.model, args.width, args.height, view_radius=view_radius)
         camera = tasks.get(config["task"]).camera
         base = sim.deploy.base.id
         fps = 1.0 / float(sim.control_dt)

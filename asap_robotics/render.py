@@ -36,6 +36,11 @@ BACKENDS = ("egl", "osmesa")
 NO_OPENGL = "no OpenGL for offscreen rendering: install libegl1 (EGL) or libosmesa6 (OSMesa)"
 
 
+TERRAIN_VIEW_RADIUS_M = 20.0
+"""How far around the look-at point a tiled terrain is drawn: the ground the camera shows near the robot
+and a horizon beyond, five of the 8 m tiles each way."""
+
+
 class RenderError(RuntimeError):
     """Offscreen rendering is not possible on this machine (one line saying what to install)."""
 
@@ -104,7 +109,17 @@ NEAR_PLANE_M = 0.02
 class SceneRenderer:
     """Renders MuJoCo states of one model offscreen into (height, width, 3) uint8 images."""
 
-    def __init__(self, model: mujoco.MjModel, width: int, height: int, max_markers: int = 64) -> None:
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        width: int,
+        height: int,
+        max_markers: int = 64,
+        view_radius: float | None = None,
+    ) -> None:
+        """``view_radius``: draw only the static (world-body) geoms within this many metres (xy) of the
+        look-at point; None draws all. A tiled terrain has hundreds of them, and software OpenGL drew
+        ANYmal's at 2.8 frames a second."""
         # The offscreen buffer is sized from the model's visual settings; a copy keeps the env's model as is.
         self.model = copy.copy(model)
         self.model.vis.global_.offwidth = max(width, self.model.vis.global_.offwidth)
@@ -130,6 +145,9 @@ class SceneRenderer:
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.context)
         self.viewport = mujoco.MjrRect(0, 0, width, height)
         self._pixels = np.empty((height, width, 3), dtype=np.uint8)
+        self.view_radius = view_radius
+        self._alpha = self.model.geom_rgba[:, 3].copy()
+        self._static = self.model.geom_bodyid == 0
 
     def render(
         self, data: mujoco.MjData, camera: Camera, lookat: np.ndarray, markers: Sequence[Marker] = ()
@@ -140,6 +158,11 @@ class SceneRenderer:
         self.camera.distance = camera.distance
         self.camera.azimuth = camera.azimuth
         self.camera.elevation = camera.elevation
+        if self.view_radius is not None:
+            # MuJoCo leaves geoms of alpha 0 out of the scene: the far terrain costs nothing.
+            reach = np.linalg.norm(data.geom_xpos[:, :2] - lookat[:2], axis=1) - self.model.geom_rbound
+            far = self._static & (reach > self.view_radius)
+            self.model.geom_rgba[:, 3] = np.where(far, 0.0, self._alpha)
         mujoco.mjv_updateScene(
             self.model, data, self.option, self.perturb, self.camera, mujoco.mjtCatBit.mjCAT_ALL, self.scene
         )
@@ -203,7 +226,10 @@ class EnvRenderer:
         self.rows, self.cols = grid_shape(worlds)
         self.worlds = worlds
         self.tile_width, self.tile_height = width // self.cols, height // self.rows
-        self.renderer = SceneRenderer(env.sim.mj_model, self.tile_width, self.tile_height)
+        view_radius = TERRAIN_VIEW_RADIUS_M if env.terrain is not None else None
+        self.renderer = SceneRenderer(
+            env.sim.mj_model, self.tile_width, self.tile_height, view_radius=view_radius
+        )
         self.data = [mujoco.MjData(env.sim.mj_model) for _ in range(worlds)]
         self.root_body = env.entities["robot"].root_body_id
 

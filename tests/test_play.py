@@ -368,6 +368,29 @@ def test_a_small_object_near_the_camera_is_drawn_in_a_scene_hundreds_of_metres_w
     assert red[50:70, 70:90].sum() > 100  # the sphere, ~16 pixels wide, in the image's centre
 
 
+def test_a_view_radius_leaves_far_static_geoms_out_of_the_scene_and_keeps_the_rest() -> None:
+    spec = render.mujoco.MjSpec()
+    for x in (0.0, 3.0, 40.0):  # two boxes near the look-at point, one 40 m away
+        spec.worldbody.add_geom(type=render.mujoco.mjtGeom.mjGEOM_BOX, size=[1, 1, 0.1], pos=[x, 0, 0])
+    body = spec.worldbody.add_body(pos=[45.0, 0, 1])  # moving bodies are drawn wherever they are
+    body.add_freejoint()
+    body.add_geom(type=render.mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.1, 0, 0])
+    model = spec.compile()
+    data = render.mujoco.MjData(model)
+    render.mujoco.mj_forward(model, data)
+    camera = render.Camera(distance=5.0)
+    drawn = {}
+    for radius in (None, 20.0):
+        renderer = render.SceneRenderer(model, 64, 48, view_radius=radius)
+        try:
+            renderer.render(data, camera, np.zeros(3))
+            drawn[radius] = sorted(int(g.objid) for g in renderer.scene.geoms[: renderer.scene.ngeom])
+        finally:
+            renderer.close()
+    assert drawn[None] == [0, 1, 2, 3] and drawn[20.0] == [0, 1, 3]
+    np.testing.assert_array_equal(model.geom_rgba[:, 3], 1.0)  # the caller's model is untouched
+
+
 def test_a_release_acts_like_its_run_is_a_third_of_its_size_and_cannot_resume(
     runs: dict[str, Path], tmp_path: Path
 ) -> None:
