@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import tasks
 from asap_robotics import cli
 from asap_robotics.files import checkpoint_iteration, checkpoint_names, read_json, write_json
-from asap_robotics.rl.config import ALGORITHMS, LAYOUTS, SMOOTHNESS_PARAMETERS, train_cfg
+from asap_robotics.rl.config import ALGORITHMS, LAYOUTS, METHODS, train_cfg
 
 # torch, rsl-rl, MuJoCo-Warp and Warp load only once the arguments have been parsed and checked, so that
 # --help and a bad argument answer in well under a second (heavy_imports, in train()).
@@ -74,13 +74,13 @@ def algorithm_defaults(algo: str) -> dict[str, Any]:
     (imports the class, and so torch)."""
     from rsl_rl.utils import resolve_callable
 
-    signature = inspect.signature(resolve_callable(ALGORITHMS[algo]["algorithm"]))
+    signature = inspect.signature(resolve_callable(METHODS[algo].algorithm))
     return {name: p.default for name, p in signature.parameters.items() if p.kind is not p.VAR_KEYWORD}
 
 
 def algos_taking(name: str) -> list[str]:
     """The algos whose algorithm class has the smoothness keyword argument ``name``."""
-    return [algo for algo in ALGORITHMS if name in SMOOTHNESS_PARAMETERS[algo]]
+    return [algo for algo, method in METHODS.items() if name in method.smoothness_flags]
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -182,7 +182,7 @@ def smoothness_overrides(args: argparse.Namespace, algo: str) -> dict[str, Any]:
     """The smoothness flags given, as keyword arguments of ``algo``; an error for one it does not take."""
     given = {name: getattr(args, name) for name in SMOOTHNESS_FLAGS if getattr(args, name) is not None}
     for name in given:
-        if name not in SMOOTHNESS_PARAMETERS[algo]:
+        if name not in METHODS[algo].smoothness_flags:
             raise ValueError(
                 f"{flag(name)} is not used by algo {algo}; it is used by {', '.join(algos_taking(name))}"
             )

@@ -57,7 +57,7 @@ from asap_robotics.evaluate import (
     settings,
 )
 from asap_robotics.files import checkpoint_names, portable_path, read_json, write_json
-from asap_robotics.rl.config import ALGORITHM_LABELS, ALGORITHMS, PPOConfig
+from asap_robotics.rl.config import ALGORITHMS, METHODS, PPOConfig
 from asap_robotics.rl.runner import latest_checkpoint, read_checkpoint
 
 MODES = ("sampled", "deterministic")
@@ -254,7 +254,7 @@ def group_by_method(results: list[RunResult]) -> dict[str, list[RunResult]]:
 
 
 def label(method: str) -> str:
-    return ALGORITHM_LABELS.get(method, method)
+    return METHODS[method].label if method in METHODS else method
 
 
 def method_color(method: str, methods: list[str]) -> str:

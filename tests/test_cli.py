@@ -11,7 +11,7 @@ import pytest
 
 import train
 from asap_robotics import cli
-from asap_robotics.rl.config import ALGORITHMS, SMOOTHNESS_PARAMETERS
+from asap_robotics.rl.config import ALGORITHMS, METHODS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -33,7 +33,7 @@ def test_which_algo_takes_which_flag_is_what_the_constructors_take() -> None:
     # The light table the command line reads, against the algorithm classes themselves.
     for algo in ALGORITHMS:
         takes = tuple(name for name in train.SMOOTHNESS_FLAGS if name in train.algorithm_defaults(algo))
-        assert SMOOTHNESS_PARAMETERS[algo] == takes, algo
+        assert METHODS[algo].smoothness_flags == takes, algo
 
 
 @pytest.mark.parametrize(
@@ -94,3 +94,15 @@ def test_help_names_the_algos_of_each_smoothness_flag(capsys) -> None:
     for name in train.SMOOTHNESS_FLAGS:
         assert f"; for {', '.join(train.algos_taking(name))}" in entries[train.flag(name)]
     assert "for asap, caps" in entries["--lambda-s"] and "for asap, gradcaps" in entries["--temporal-form"]
+
+
+def test_a_task_whose_smoothness_settings_name_an_unknown_algo_fails_when_its_config_is_built() -> None:
+    import dataclasses
+
+    import tasks
+    from asap_robotics.rl.config import train_cfg
+
+    agent = tasks.get("reach").agent_config()
+    typo = dataclasses.replace(agent, smoothness={**agent.smoothness, "assap": {"lambda_s": 1.0}})
+    with pytest.raises(ValueError, match="smoothness settings for unknown algo 'assap'; choose one of: ppo"):
+        train_cfg(typo, "asap")

@@ -6,41 +6,49 @@ import copy
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal, get_args
 
-ALGORITHMS: dict[str, dict[str, str]] = {
-    # algo name -> rsl-rl class paths of its algorithm and actor model. PPO runs in the smoothness methods'
-    # update loop with no term (rsl-rl's PPO update, tested equal), so that every method trains in the same
-    # loop: the same host work per mini-batch and the same random numbers drawn.
-    "ppo": {"algorithm": "asap_robotics.rl.smooth_ppo:SmoothPPO", "actor": "rsl_rl.models:MLPModel"},
-    "asap": {"algorithm": "asap_robotics.rl.asap:ASAP", "actor": "asap_robotics.rl.models:PredictorMLPModel"},
-    "caps": {"algorithm": "asap_robotics.rl.baselines:CAPS", "actor": "rsl_rl.models:MLPModel"},
-    "l2c2": {"algorithm": "asap_robotics.rl.baselines:L2C2", "actor": "rsl_rl.models:MLPModel"},
-    "gradcaps": {"algorithm": "asap_robotics.rl.baselines:GradCAPS", "actor": "rsl_rl.models:MLPModel"},
-}
+MLP_ACTOR = "rsl_rl.models:MLPModel"
 
-SMOOTHNESS_PARAMETERS: dict[str, tuple[str, ...]] = {
-    # algo -> the smoothness keyword arguments of its algorithm class (the command line's λ flags), here so
-    # that train.py can check and explain its flags without importing torch; a test holds it to the
-    # constructors.
-    "ppo": (),
-    "asap": ("lambda_s", "lambda_p", "lambda_t", "temporal_form"),
-    "caps": ("lambda_s", "lambda_t"),
-    "l2c2": (),
-    "gradcaps": ("lambda_t", "temporal_form"),
+
+@dataclass(frozen=True)
+class Method:
+    """A training method: what builds it, what tables call it and which λ flags it takes."""
+
+    label: str
+    """How tables and plots name it."""
+    algorithm: str
+    """rsl-rl class path of its algorithm."""
+    actor: str = MLP_ACTOR
+    """rsl-rl class path of its actor model."""
+    smoothness_flags: tuple[str, ...] = ()
+    """The keyword arguments of its algorithm class that train.py's λ flags set; here so that train.py
+    can check and explain its flags without importing torch (a test holds it to the constructors)."""
+
+
+METHODS: dict[str, Method] = {
+    # PPO runs in the smoothness methods' update loop with no term (rsl-rl's PPO update, tested equal), so
+    # that every method trains in the same loop: the same host work per mini-batch, the same random draws.
+    "ppo": Method("PPO", "asap_robotics.rl.smooth_ppo:SmoothPPO"),
+    "asap": Method(
+        "ASAP",
+        "asap_robotics.rl.asap:ASAP",
+        actor="asap_robotics.rl.models:PredictorMLPModel",
+        smoothness_flags=("lambda_s", "lambda_p", "lambda_t", "temporal_form"),
+    ),
+    "caps": Method("CAPS", "asap_robotics.rl.baselines:CAPS", smoothness_flags=("lambda_s", "lambda_t")),
+    "l2c2": Method("L2C2", "asap_robotics.rl.baselines:L2C2"),
+    "gradcaps": Method(
+        "Grad-CAPS", "asap_robotics.rl.baselines:GradCAPS", smoothness_flags=("lambda_t", "temporal_form")
+    ),
 }
+"""The methods by the name ``--algo`` takes, in the order tables list them (PPO, the baseline, first)."""
+
+ALGORITHMS: tuple[str, ...] = tuple(METHODS)
+"""The ``--algo`` names."""
 
 MiniBatchLayout = Literal["transitions", "trajectories"]
 """What a PPO mini-batch holds: shuffled transitions (rsl-rl's) or whole env trajectories
 (:mod:`asap_robotics.rl.mini_batches`)."""
 LAYOUTS: tuple[str, ...] = get_args(MiniBatchLayout)
-
-ALGORITHM_LABELS: dict[str, str] = {
-    "ppo": "PPO",
-    "asap": "ASAP",
-    "caps": "CAPS",
-    "l2c2": "L2C2",
-    "gradcaps": "Grad-CAPS",
-}
-"""How tables and plots name each algo."""
 
 
 @dataclass
@@ -119,8 +127,14 @@ def train_cfg(agent: AgentConfig, algo: str, overrides: dict[str, Any] | None = 
     """
     if algo not in ALGORITHMS:
         raise ValueError(f"unknown algo {algo!r}; choose one of: {', '.join(ALGORITHMS)}")
-    classes = ALGORITHMS[algo]
-    algorithm: dict[str, Any] = {"class_name": classes["algorithm"], **asdict(agent.ppo)}
+    unknown = [name for name in agent.smoothness if name not in METHODS]
+    if unknown:
+        raise ValueError(
+            f"{agent.experiment_name}: smoothness settings for unknown algo {unknown[0]!r}; "
+            f"choose one of: {', '.join(ALGORITHMS)}"
+        )
+    method = METHODS[algo]
+    algorithm: dict[str, Any] = {"class_name": method.algorithm, **asdict(agent.ppo)}
     if agent.capture_update is not None:  # left out, SmoothPPO decides by the device
         algorithm["capture_update"] = agent.capture_update
     if agent.mini_batch_layout is not None:
@@ -139,14 +153,14 @@ def train_cfg(agent: AgentConfig, algo: str, overrides: dict[str, Any] | None = 
         "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
         "algorithm": algorithm,
         "actor": {
-            "class_name": classes["actor"],
+            "class_name": method.actor,
             "hidden_dims": list(p.actor_hidden_dims),
             "activation": p.activation,
             "obs_normalization": p.actor_obs_normalization,
             "distribution_cfg": distribution,
         },
         "critic": {
-            "class_name": "rsl_rl.models:MLPModel",
+            "class_name": MLP_ACTOR,
             "hidden_dims": list(p.critic_hidden_dims),
             "activation": p.activation,
             "obs_normalization": p.critic_obs_normalization,
