@@ -39,6 +39,7 @@ import tasks
 from asap_robotics import cli
 from asap_robotics.files import checkpoint_names, write_json
 from asap_robotics.render import RenderError
+from asap_robotics.run_folder import RUN_FILES
 from asap_robotics.sim2sim import DEFAULT_CUTOFF_HZ
 from asap_robotics.sim2sim.delay import latency_seconds
 
@@ -487,10 +488,6 @@ def compare_command(args: argparse.Namespace) -> int:
         written += ", broad.md, broad.json"
     print(f"wrote {out}/: {written}")
     return 0
-
-
-RUN_FILES = ("config.json", "metrics.json")
-"""What a release copies beside its checkpoint: the run's config (play needs it) and its training record."""
 
 
 def parse_release_args(argv: list[str]) -> argparse.Namespace:

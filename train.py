@@ -25,6 +25,7 @@ import tasks
 from asap_robotics import cli
 from asap_robotics.files import checkpoint_iteration, checkpoint_names, read_json, write_json
 from asap_robotics.rl.config import ALGORITHMS, LAYOUTS, METHODS, train_cfg
+from asap_robotics.run_folder import CONFIG, METRICS, read_config
 
 # torch, rsl-rl, MuJoCo-Warp and Warp load only once the arguments have been parsed and checked, so that
 # --help and a bad argument answer in well under a second (heavy_imports, in train()).
@@ -268,17 +269,7 @@ def resumed_run(
     Flags that fix the run (task, algo, seed, env count, λ) must agree with it; the others default to
     the run's latest session.
     """
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.isfile(path):
-        raise FileNotFoundError(
-            f"run folder {run_dir} has no config.json (a resume needs the one train.py writes)"
-        )
-    config = read_json(path)
-    missing = [
-        k for k in ("task", "algo", "seed", "num_envs", "max_iterations", "train_cfg") if k not in config
-    ]
-    if missing:
-        raise ValueError(f"{path} lacks {', '.join(missing)}; was it written by train.py?")
+    config = read_config(run_dir, "a resume")
     algo = config["algo"]
     fixed = {
         "task": (args.task, config["task"]),
@@ -358,7 +349,7 @@ class MetricsFile:
     @classmethod
     def for_session(cls, run_dir: str, fields: dict[str, Any], resumed_at: int | None) -> MetricsFile:
         """The run's metrics file; a resume keeps the history up to its checkpoint's iteration."""
-        path = os.path.join(run_dir, "metrics.json")
+        path = os.path.join(run_dir, METRICS)
         earlier = read_json(path) if resumed_at is not None and os.path.exists(path) else {}
         history = [h for h in earlier.get("history", []) if h["iteration"] <= (resumed_at or 0)]
         return cls(path, fields, history, earlier.get("train_wall_time_s", 0.0))
@@ -505,7 +496,7 @@ def train(args: argparse.Namespace) -> Runner:
                 env=to_jsonable(env.cfg),
                 resumes=[],
             )
-        write_json(os.path.join(run_dir, "config.json"), config)
+        write_json(os.path.join(run_dir, CONFIG), config)
         fields = {
             "task": config["task"],
             "algo": config["algo"],

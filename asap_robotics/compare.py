@@ -56,9 +56,10 @@ from asap_robotics.evaluate import (
     save_report,
     settings,
 )
-from asap_robotics.files import checkpoint_names, portable_path, read_json, write_json
+from asap_robotics.files import checkpoint_names, portable_path, write_json
 from asap_robotics.rl.config import ALGORITHMS, METHODS, PPOConfig
 from asap_robotics.rl.runner import latest_checkpoint, read_checkpoint
+from asap_robotics.run_folder import read_metrics
 
 MODES = ("sampled", "deterministic")
 """The two evaluations of every checkpoint: sampled actions (the paper's) and the policy's mean action."""
@@ -105,10 +106,7 @@ def training_figures(checkpoint: str) -> dict[str, float]:
 
 def trained_on(run: str) -> str | None:
     """The device ``train.py`` recorded in the run's ``metrics.json`` (a card's name, or ``cpu``)."""
-    path = os.path.join(run, "metrics.json")
-    if not os.path.isfile(path):
-        return None
-    metrics = read_json(path)
+    metrics = read_metrics(run)
     return metrics.get("device_name") or metrics.get("device")
 
 

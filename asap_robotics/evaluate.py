@@ -43,6 +43,7 @@ from asap_robotics.cli import first_line
 from asap_robotics.env import Env
 from asap_robotics.files import portable_path, write_json
 from asap_robotics.rl.runner import Runner, latest_checkpoint
+from asap_robotics.run_folder import read_config
 from asap_robotics.sim import use_cpu_threads
 
 SM_FS = 1.0  # the paper evaluates sm in cycles per step
@@ -91,21 +92,7 @@ def unreadable(checkpoint: str, error: BaseException) -> ValueError:
 
 def read_run_config(checkpoint: str) -> dict[str, Any]:
     """The ``config.json`` that ``train.py`` wrote next to ``checkpoint``; one-line errors otherwise."""
-    run_dir = os.path.dirname(os.path.abspath(checkpoint))
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.isfile(path):
-        raise FileNotFoundError(
-            f"run folder {run_dir} has no config.json (play needs the one train.py writes)"
-        )
-    with open(path) as f:
-        try:
-            config = json.load(f)
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{path} is not valid JSON: {error}") from None
-    missing = [key for key in ("task", "algo", "train_cfg") if key not in config]
-    if missing:
-        raise ValueError(f"{path} lacks {', '.join(missing)}; was it written by train.py?")
-    return config
+    return read_config(os.path.dirname(os.path.abspath(checkpoint)), "play", ("task", "algo", "train_cfg"))
 
 
 def load_policy(

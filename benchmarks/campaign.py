@@ -43,6 +43,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from asap_robotics.files import portable_path, read_json, write_json  # noqa: E402 (light: no torch)
+from asap_robotics.run_folder import RUN_FILES, read_metrics  # noqa: E402
 
 PLAN = os.path.join(ROOT, "results", "campaign.json")
 STATES = ("todo", "running", "done", "blocked")
@@ -209,10 +210,9 @@ def train_chunk(args: argparse.Namespace) -> int:
 
 def overflow_and_progress(run_dir: str) -> dict[str, Any]:
     """A run's contact-buffer overflows (world-steps, summed over its whole history) and its wall time."""
-    path = os.path.join(run_dir, "metrics.json")
-    if not os.path.isfile(path):
+    metrics = read_metrics(run_dir)
+    if not metrics:
         return {"overflowed_world_steps": None}
-    metrics = read_json(path)
     history = metrics.get("history", [])
     return {
         "overflowed_world_steps": int(sum(h.get("Sim/contact_overflows", 0) for h in history)),
@@ -252,9 +252,9 @@ def finish_chunk(args: argparse.Namespace) -> int:
     os.makedirs(root, exist_ok=True)
     seeds.unpack(args.archive, root)
     short = {
-        run: seeds.read_metrics(os.path.join(root, run)).get("iterations_done", 0)
+        run: read_metrics(os.path.join(root, run)).get("iterations_done", 0)
         for run in run_names(chunk)
-        if seeds.read_metrics(os.path.join(root, run)).get("iterations_done", 0) < target
+        if read_metrics(os.path.join(root, run)).get("iterations_done", 0) < target
     }
     if short:
         found = ", ".join(f"{run} at {done}" for run, done in short.items())
@@ -268,7 +268,7 @@ def finish_chunk(args: argparse.Namespace) -> int:
         shutil.rmtree(release, ignore_errors=True)  # an earlier release of this algo and seed
         os.makedirs(release)
         release_checkpoint(source, os.path.join(release, os.path.basename(source)))
-        for file in ("config.json", "metrics.json"):
+        for file in RUN_FILES:
             shutil.copyfile(os.path.join(root, run, file), os.path.join(release, file))
         runs[run] = {**overflow_and_progress(os.path.join(root, run)), "iterations": target}
         print(f"released {run} -> {portable_path(release)}", flush=True)

@@ -32,7 +32,6 @@ protocol::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import subprocess
@@ -47,9 +46,10 @@ sys.path.insert(0, ROOT)
 
 from asap_robotics.files import checkpoint_iteration, checkpoint_names, write_json  # noqa: E402 (these two are light: no torch, no MuJoCo)
 from asap_robotics.rl.config import ALGORITHMS  # noqa: E402
+from asap_robotics.run_folder import RUN_FILES, read_metrics  # noqa: E402
 
 POLL_S = 2.0
-RUN_FILES = ("config.json", "metrics.json", "train.log")
+ARCHIVED_FILES = (*RUN_FILES, "train.log")
 """What travels of a run besides its newest checkpoint."""
 
 
@@ -57,18 +57,6 @@ def newest_checkpoint(run_dir: str) -> tuple[int, str] | None:
     """(N, file name) of the run folder's newest ``model_N.pt``, or None."""
     found = checkpoint_names(run_dir)
     return max(found.items()) if found else None
-
-
-def read_metrics(run_dir: str) -> dict[str, Any]:
-    """The run's ``metrics.json`` (train.py rewrites it at the end of every process), or {}."""
-    path = os.path.join(run_dir, "metrics.json")
-    if not os.path.isfile(path):
-        return {}
-    with open(path) as f:
-        try:
-            return json.load(f)
-        except json.JSONDecodeError:
-            return {}
 
 
 @dataclass
@@ -230,14 +218,14 @@ def unpack(archive: str, root: str) -> None:
 
 
 def pack(root: str, runs: list[Run], archive: str) -> None:
-    """Write ``archive`` (tar.gz, run folders at its top): each run's newest checkpoint and RUN_FILES."""
+    """Write ``archive`` (tar.gz, run folders at its top): each run's newest checkpoint and ARCHIVED_FILES."""
     os.makedirs(os.path.dirname(os.path.abspath(archive)), exist_ok=True)
     tmp = f"{archive}.tmp"
     with tarfile.open(tmp, "w:gz") as tar:
         for run in runs:
             newest = newest_checkpoint(run.directory)
             names = [newest[1]] if newest else []
-            names += [name for name in RUN_FILES if os.path.isfile(os.path.join(run.directory, name))]
+            names += [name for name in ARCHIVED_FILES if os.path.isfile(os.path.join(run.directory, name))]
             for name in names:
                 tar.add(os.path.join(run.directory, name), arcname=f"{run.name}/{name}")
         tar.add(os.path.join(root, "status.json"), arcname="status.json")

@@ -48,6 +48,7 @@ from asap_robotics.evaluate import file_sha256  # noqa: E402
 from asap_robotics.files import read_json, write_json  # noqa: E402
 from asap_robotics.metrics import smoothness  # noqa: E402
 from asap_robotics.rl.runner import latest_checkpoint  # noqa: E402
+from asap_robotics.run_folder import read_config  # noqa: E402
 from asap_robotics.sim2sim.deploy import build_model  # noqa: E402
 from asap_robotics.sim2sim.loop import (  # noqa: E402
     DEFAULT_CUTOFF_HZ,
@@ -77,7 +78,7 @@ def released_runs(task: str) -> dict[str, str]:
     runs = {}
     for run in sorted(glob.glob(os.path.join(folder, "*_s42"))):
         if glob.glob(os.path.join(run, "model_*.pt")):
-            runs[read_json(os.path.join(run, "config.json"))["algo"]] = run
+            runs[read_config(run, "sim2sim")["algo"]] = run
     if not runs:
         raise FileNotFoundError(f"no released run of {task} (a *_s42 folder with a checkpoint) in {folder}")
     return dict(sorted(runs.items(), key=lambda item: METHOD_ORDER.index(item[0])))
