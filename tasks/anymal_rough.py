@@ -28,9 +28,11 @@ Differences from Isaac Lab, where MuJoCo differs:
   (19 geoms), with the terrain and with each other (Isaac Lab's ``enabled_self_collisions=True``; MuJoCo
   leaves out parent-child pairs). The self pairs add 144 to the 1007 pairs per world that the terrain's
   collision window leaves, at no measurable cost on the CPU (1169 vs 1172 env steps/s of raw physics, 64
-  worlds), and 300 steps of random actions in 64 worlds made no self-contact. Each world collides only
-  with the terrain around its robot (:mod:`asap_robotics.terrain.collision_window`), which touches the same
-  geoms at the same points as the whole terrain would.
+  worlds; not measured on a GPU), and 300 steps of random actions in 64 worlds made no self-contact. Each
+  world collides only with the terrain around its robot (:mod:`asap_robotics.terrain.collision_window`),
+  which touches the same geoms at the same points as the whole terrain would: on an H200 at 4096 worlds
+  that trains 1.24x faster (212k against 171k env steps/s, ``results/collision_window_h200.json``); the
+  heightfield narrowphase is most of what is left.
 - Friction: Isaac Lab multiplies the terrain's 1.0 by the robot's static 0.8 / dynamic 0.6; MuJoCo has one
   coefficient per contact, the robot's geoms carry 0.8 with a higher priority than the terrain's.
 - Contact sensing: MuJoCo contact sensors (net force of each foot's, thigh's and the trunk's contacts),
