@@ -311,6 +311,9 @@ def play(args: argparse.Namespace) -> int:
     for name in ("--episodes", "--steps", "--num-envs", "--tile"):
         check_positive(name, getattr(args, name[2:].replace("-", "_")))
     check_sim2sim_args(args)
+    cli.check_folder_path("--export-dir", args.export_dir)
+    if args.out is not None and (args.out == "" or os.path.isdir(args.out)):
+        raise ValueError(f"--out {args.out!r} names a folder or nothing; give the report's file name")
     if args.eval and args.steps is not None:
         raise ValueError("--steps makes a video of fixed length; --eval runs whole episodes (use --episodes)")
     want_video = args.video is not None if args.sim2sim else (not args.eval or args.video is not None)
@@ -453,6 +456,7 @@ def compare_command(args: argparse.Namespace) -> int:
         check_positive(name, getattr(args, name[2:].replace("-", "_")))
     if args.iteration is not None and args.iteration < 0:
         raise ValueError(f"--iteration must be at least 0, got {args.iteration}")
+    cli.check_folder_path("--out", args.out)
     from asap_robotics.broad_evaluation import broad_evaluation
     from asap_robotics.compare import compare
     from asap_robotics.evaluate import read_run_config
@@ -504,6 +508,7 @@ def parse_release_args(argv: list[str]) -> argparse.Namespace:
 
 
 def release_command(args: argparse.Namespace) -> int:
+    cli.check_folder_path("--out", args.out)
     from asap_robotics.evaluate import read_run_config
     from asap_robotics.rl.runner import latest_checkpoint, release_checkpoint
 

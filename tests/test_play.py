@@ -345,6 +345,34 @@ def test_bad_input_exits_2_with_one_line(runs: dict[str, Path], tmp_path: Path) 
     assert "Traceback" not in result.stderr
 
 
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (["release", "{run}", "--out", "{file}"], "--out {file} is a file; give a folder"),
+        (["compare", "{run}", "--out", "{file}"], "--out {file} is a file; give a folder"),
+        (["{run}", "--export", "--export-dir", "{file}"], "--export-dir {file} is a file; give a folder"),
+        (["{run}", "--eval", "--out", "{dir}"], "--out '{dir}' names a folder or nothing"),
+        (["{run}", "--video", "{dir}/clip.txt"], "--video {dir}/clip.txt: the file must end in one of"),
+        (["{run}", "--height", "20000"], "--height 20000 is more than the offscreen buffer's 8192 pixels"),
+    ],
+)
+def test_paths_of_the_wrong_kind_are_one_line_through_the_cli_and_nothing_is_written(
+    runs: dict[str, Path], tmp_path: Path, args: list[str], said: str
+) -> None:
+    taken = tmp_path / "notes.txt"
+    taken.write_text("mine")
+    folder = tmp_path / "out"
+    folder.mkdir()
+    names = {"run": str(runs["ppo"]), "file": str(taken), "dir": str(folder)}
+    before = sorted(p.name for p in runs["ppo"].rglob("*"))
+    result = _play_cli(*(a.format(**names) for a in args))
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {said.format(**names)}"), result.stderr
+    assert taken.read_text() == "mine" and not any(folder.iterdir())
+    assert sorted(p.name for p in runs["ppo"].rglob("*")) == before
+
+
 def test_a_small_object_near_the_camera_is_drawn_in_a_scene_hundreds_of_metres_wide() -> None:
     """MuJoCo's near plane is a fraction of the model's extent (3 m on ANYmal's terrain); the renderer keeps
     it a few centimetres from the camera, so a robot seen from 1.5 m is drawn whole."""
