@@ -29,8 +29,10 @@ import json
 import math
 import os
 import pickle
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import datetime
 from typing import Any
 
 import numpy as np
@@ -393,14 +395,33 @@ def actions_path(report_path: str) -> str:
     return os.path.splitext(report_path)[0] + ".npz"
 
 
+def move_aside(path: str) -> str | None:
+    """Move an existing report (``.json`` and its ``.npz``) into ``superseded_<date>/`` beside it; returns
+    the folder, or None when there was none."""
+    files = [p for p in (path, os.path.splitext(path)[0] + ".npz") if os.path.isfile(p)]
+    if not files:
+        return None
+    folder = os.path.join(
+        os.path.dirname(os.path.abspath(path)), f"superseded_{datetime.now().strftime('%Y-%m-%d_%H-%M-%S')}"
+    )
+    os.makedirs(folder, exist_ok=True)
+    for file in files:
+        os.replace(file, os.path.join(folder, os.path.basename(file)))
+    print(f"note: moved the earlier {os.path.basename(path)} to {folder}", file=sys.stderr)
+    return folder
+
+
 def save_report(path: str, report: dict[str, Any], episodes: list[Episode]) -> None:
-    """Write the report JSON and, next to it, the ``.npz`` of the episodes' per-step data.
+    """Write the report JSON and, next to it, the ``.npz`` of the episodes' per-step data; an earlier report
+    at ``path`` is moved into ``superseded_<date>/`` beside it first, not overwritten (it may be the one a
+    comparison was made from, with other settings: a quick ``--episodes 1`` must not replace it).
 
     The npz holds ``actions`` (episodes, max length, num_actions) and ``rewards`` (episodes, max length),
     NaN-padded past each episode's end, with ``lengths``, ``worlds`` and ``indices`` (episodes,), in the
     order of the JSON's ``episodes``.
     """
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    move_aside(path)
     longest = max(e.length for e in episodes)
     num_actions = episodes[0].actions.shape[1]
     actions = np.full((len(episodes), longest, num_actions), np.nan)

@@ -187,6 +187,16 @@ def test_compare_writes_the_table_and_figures_and_reuses_reports(
     assert "reused" in lines[0] and "reused" in lines[1]
     assert (tmp_path / "again" / "delta_a_joint3.png").exists()
 
+    # Other settings evaluate anew, and the earlier reports are kept, not overwritten.
+    eval_dir = runs["ppo"] / "eval"
+    earlier = json.loads((eval_dir / "model_1_sampled.json").read_text())
+    lines.clear()
+    compare([str(runs["ppo"])], str(tmp_path / "quick"), num_episodes=1, num_envs=1, log=lines.append)
+    assert "evaluated" in lines[0]
+    kept = sorted(eval_dir.glob("superseded_*/model_1_sampled.json"))
+    assert kept and json.loads(kept[-1].read_text()) == earlier
+    assert json.loads((eval_dir / "model_1_sampled.json").read_text())["num_episodes"] == 1
+
 
 def test_compare_broad_evaluates_each_run_over_more_episodes_and_tests_the_differences(
     runs: dict[str, Path], tmp_path: Path
