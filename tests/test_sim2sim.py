@@ -38,7 +38,8 @@ from asap_robotics.sim2sim.spec import deploy_spec
 from asap_robotics.sim2sim.tasks import AnymalRough, deploy_class
 from robots import anymal_c
 
-TASKS = ("reach", "lift", "repose", "anymal_rough")
+TASKS = tuple(tasks.TASKS)
+"""Every registered task: one without a sim-to-sim deployment fails here, naming what is missing."""
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "deploy_mujoco.py"
 RELEASED_REACH = ROOT / "results" / "reach_cpu" / "asap_s42"
