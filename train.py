@@ -18,6 +18,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass, field
+from dataclasses import fields as dataclass_fields
 from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
@@ -26,6 +27,7 @@ from asap_robotics import cli
 from asap_robotics.files import checkpoint_iteration, checkpoint_names, read_json, write_json
 from asap_robotics.rl.config import ALGORITHMS, LAYOUTS, METHODS, train_cfg
 from asap_robotics.run_folder import CONFIG, METRICS, read_config
+from asap_robotics.speed import SpeedSwitches
 
 # torch, rsl-rl, MuJoCo-Warp and Warp load only once the arguments have been parsed and checked, so that
 # --help and a bad argument answer in well under a second (heavy_imports, in train()).
@@ -59,9 +61,8 @@ MAX_SMOOTHNESS_WEIGHT = 1e3
 """The largest λ a flag takes: the paper's are at most 1 (temporal 1e-2 or below); beyond 1e3 the term is
 all the update sees (a λS of 1e30 gave losses of 7e28 and no learning)."""
 
-MAY_CHANGE_ON_RESUME = (
-    "--max-iterations, --save-interval, --device and the speed switches (--step-graph, --compile-step, "
-    "--capture-update)"
+MAY_CHANGE_ON_RESUME = "--max-iterations, --save-interval, --device and the speed switches ({})".format(
+    ", ".join("--" + f.name.replace("_", "-") for f in dataclass_fields(SpeedSwitches))
 )
 
 
@@ -197,15 +198,19 @@ class Session:
     max_iterations: int
     save_interval: int
     device: str
-    step_graph: bool | None
-    compile_step: bool | None
-    capture_update: bool | None = None
+    speed: SpeedSwitches = field(default_factory=SpeedSwitches)
+    """The speed switches as given (None: the device's default, resolved by the env and the algorithm)."""
     checkpoint: str | None = None
     """The file name (in the run folder) of the checkpoint resumed from (None for the run's start)."""
     iteration: int = 0
     """Iterations done when the session began."""
     skipped: list[str] = field(default_factory=list)
     """Newer checkpoints of the run folder that did not load, with why."""
+
+    def record(self) -> dict[str, Any]:
+        """The session as config.json records it (the switches flat, as runs have always had them)."""
+        fields_ = {k: v for k, v in vars(self).items() if k != "speed"}
+        return {**fields_, **self.speed.record()}
 
 
 def new_run(args: argparse.Namespace, device: str, world_size: int) -> tuple[dict[str, Any], Session]:
@@ -242,9 +247,7 @@ def new_run(args: argparse.Namespace, device: str, world_size: int) -> tuple[dic
         max_iterations=args.max_iterations or (agent.max_iterations if on_gpu else CPU_MAX_ITERATIONS),
         save_interval=agent.save_interval,
         device=device,
-        step_graph=args.step_graph,
-        compile_step=args.compile_step,
-        capture_update=args.capture_update,
+        speed=SpeedSwitches.from_args(args),
     )
     return config, session
 
@@ -254,9 +257,7 @@ def last_session(config: dict[str, Any]) -> dict[str, Any]:
     start = {
         "max_iterations": config["max_iterations"],
         "save_interval": config["train_cfg"]["save_interval"],
-        "step_graph": config.get("step_graph"),
-        "compile_step": config.get("compile_step"),
-        "capture_update": config.get("capture_update"),
+        **SpeedSwitches.from_record(config).record(),
     }
     return {**start, **(config.get("resumes") or [{}])[-1]}
 
@@ -300,9 +301,7 @@ def resumed_run(
         max_iterations=args.max_iterations or latest["max_iterations"],
         save_interval=args.save_interval or latest["save_interval"],
         device=device,
-        step_graph=latest["step_graph"] if args.step_graph is None else args.step_graph,
-        compile_step=latest["compile_step"] if args.compile_step is None else args.compile_step,
-        capture_update=latest.get("capture_update") if args.capture_update is None else args.capture_update,
+        speed=SpeedSwitches.from_args(args).over(SpeedSwitches.from_record(latest)),
         iteration=iteration,
     )
     if session.max_iterations <= iteration:
@@ -446,8 +445,8 @@ def train(args: argparse.Namespace) -> Runner:
         run_dir = new_run_dir(args, config)
     cfg = copy.deepcopy(config["train_cfg"])
     cfg["save_interval"] = session.save_interval
-    if session.capture_update is not None:
-        cfg["algorithm"]["capture_update"] = session.capture_update
+    if session.speed.capture_update is not None:
+        cfg["algorithm"]["capture_update"] = session.speed.capture_update
     seed = config["seed"] + rank
 
     torch.manual_seed(seed)
@@ -467,8 +466,8 @@ def train(args: argparse.Namespace) -> Runner:
         config["num_envs"],
         device=device,
         seed=seed,
-        capture_step=session.step_graph,
-        compile_step=session.compile_step,
+        capture_step=session.speed.step_graph,
+        compile_step=session.speed.compile_step,
         configure=log_once_per_rollout,
     )
     print(f"env ready in {time.time() - start:.1f} s (first use of a model compiles its kernels)", flush=True)
@@ -484,15 +483,13 @@ def train(args: argparse.Namespace) -> Runner:
         if resume:
             config["resumes"] = [
                 *config.get("resumes", []),
-                {**vars(session), "time": datetime.now().isoformat()},
+                {**session.record(), "time": datetime.now().isoformat()},
             ]
         else:
             config.update(
                 device=device,
                 max_iterations=session.max_iterations,
-                step_graph=session.step_graph,
-                compile_step=session.compile_step,
-                capture_update=session.capture_update,
+                **session.speed.record(),
                 env=to_jsonable(env.cfg),
                 resumes=[],
             )

@@ -60,6 +60,7 @@ from asap_robotics.files import checkpoint_names, portable_path, write_json
 from asap_robotics.rl.config import ALGORITHMS, METHODS, PPOConfig
 from asap_robotics.rl.runner import latest_checkpoint, read_checkpoint
 from asap_robotics.run_folder import read_metrics
+from asap_robotics.speed import UPDATE_SPEED_SETTINGS
 
 MODES = ("sampled", "deterministic")
 """The two evaluations of every checkpoint: sampled actions (the paper's) and the policy's mean action."""
@@ -146,9 +147,6 @@ def check_equal_iterations(checkpoints: dict[str, str]) -> int:
     )
 
 
-SPEED_SETTINGS = frozenset({"capture_update", "graph_smoothness", "compile_smoothness", "compile_mode"})
-"""Algorithm settings that change how fast an update runs, not what it computes."""
-
 SHARED_SETTINGS = (
     "num_envs",
     "num_steps_per_env",
@@ -162,7 +160,7 @@ def training_settings(config: dict[str, Any]) -> dict[str, Any]:
     """A run's training settings from its ``config.json``, besides its seed and the speed switches: env
     count, rollout length and every algorithm setting (PPO's and the method's)."""
     train_cfg = config.get("train_cfg", {})
-    algorithm = {k: v for k, v in train_cfg.get("algorithm", {}).items() if k not in SPEED_SETTINGS}
+    algorithm = {k: v for k, v in train_cfg.get("algorithm", {}).items() if k not in UPDATE_SPEED_SETTINGS}
     algorithm.setdefault("mini_batch_layout", "transitions")  # runs from before the setting
     return {
         "num_envs": config.get("num_envs"),
