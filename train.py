@@ -24,7 +24,13 @@ from typing import TYPE_CHECKING, Any
 
 import tasks
 from asap_robotics import cli
-from asap_robotics.files import checkpoint_iteration, checkpoint_names, read_json, write_json
+from asap_robotics.files import (
+    checkpoint_iteration,
+    checkpoint_names,
+    move_into_superseded,
+    read_json,
+    write_json,
+)
 from asap_robotics.rl.config import ALGORITHMS, LAYOUTS, METHODS, train_cfg
 from asap_robotics.run_folder import CONFIG, METRICS, read_config
 from asap_robotics.speed import SpeedSwitches
@@ -397,10 +403,7 @@ def move_newer_checkpoints_aside(run_dir: str, resumed: str) -> str | None:
     ]
     if not newer:
         return None
-    folder = os.path.join(run_dir, f"superseded_{datetime.now().strftime('%Y-%m-%d_%H-%M-%S')}")
-    os.makedirs(folder, exist_ok=True)
-    for path in newer:
-        os.replace(path, os.path.join(folder, os.path.basename(path)))
+    folder = move_into_superseded(newer, run_dir)
     names = ", ".join(os.path.basename(p) for p in reversed(newer))
     print(
         f"note: moved {names} (newer than {os.path.basename(resumed)}, the old branch) to {folder}",

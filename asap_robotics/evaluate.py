@@ -32,7 +32,6 @@ import pickle
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from datetime import datetime
 from typing import Any
 
 import numpy as np
@@ -43,7 +42,7 @@ import tasks
 from asap_robotics import metrics
 from asap_robotics.cli import first_line
 from asap_robotics.env import Env
-from asap_robotics.files import portable_path, write_json
+from asap_robotics.files import move_into_superseded, portable_path, write_json
 from asap_robotics.rl.runner import Runner, latest_checkpoint
 from asap_robotics.run_folder import read_config
 from asap_robotics.sim import use_cpu_threads
@@ -401,12 +400,7 @@ def move_aside(path: str) -> str | None:
     files = [p for p in (path, os.path.splitext(path)[0] + ".npz") if os.path.isfile(p)]
     if not files:
         return None
-    folder = os.path.join(
-        os.path.dirname(os.path.abspath(path)), f"superseded_{datetime.now().strftime('%Y-%m-%d_%H-%M-%S')}"
-    )
-    os.makedirs(folder, exist_ok=True)
-    for file in files:
-        os.replace(file, os.path.join(folder, os.path.basename(file)))
+    folder = move_into_superseded(files, os.path.dirname(os.path.abspath(path)))
     print(f"note: moved the earlier {os.path.basename(path)} to {folder}", file=sys.stderr)
     return folder
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from datetime import datetime
 from typing import Any
 
 PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -43,6 +44,16 @@ def checkpoint_names(folder: str) -> dict[int, str]:
     if not os.path.isdir(folder):
         return {}
     return {n: name for name in os.listdir(folder) if (n := checkpoint_iteration(name)) is not None}
+
+
+def move_into_superseded(paths: list[str], parent: str) -> str:
+    """Move ``paths`` into a new ``superseded_<date>`` folder of ``parent`` (a resume's old branch, an
+    earlier report): kept, out of the way of what replaces them. Returns the folder."""
+    folder = os.path.join(parent, f"superseded_{datetime.now().strftime('%Y-%m-%d_%H-%M-%S')}")
+    os.makedirs(folder, exist_ok=True)
+    for path in paths:
+        os.replace(path, os.path.join(folder, os.path.basename(path)))
+    return folder
 
 
 def write_json(path: str, data: Any) -> None:
