@@ -6,8 +6,22 @@ import functools
 from collections.abc import Callable
 from typing import Any
 
+import torch
+
 from asap_robotics.env_view import EnvView
 from asap_robotics.mdp.term import Term
+
+
+def per_ended_episode(
+    prefix: str, names: list[str], totals: torch.Tensor, count: torch.Tensor, per: float = 1.0
+) -> dict[str, torch.Tensor]:
+    """``<prefix>/<name>``: each term's total over the episodes ended since the last log, divided by their
+    ``count`` times ``per`` (NaN where none ended), kept on the device."""
+    nan = torch.full((), float("nan"), device=count.device)
+    means = totals / (count.clamp(min=1.0) * per)
+    return {
+        f"{prefix}/{name}": torch.where(count > 0, mean, nan) for name, mean in zip(names, means, strict=True)
+    }
 
 
 def bind(

@@ -8,7 +8,7 @@ import torch
 
 from asap_robotics.config import RewardTerm
 from asap_robotics.env_view import EnvView
-from asap_robotics.managers.binding import bind
+from asap_robotics.managers.binding import bind, per_ended_episode
 from asap_robotics.mdp.term import Term
 
 
@@ -58,13 +58,9 @@ class RewardManager:
     def log(self, episode_length_s: float) -> dict[str, torch.Tensor]:
         """``Episode_Reward/<term>``: the mean per second of episode over the episodes ended since the last
         call (NaN where none did), as Isaac Lab logs it; the counts start again."""
-        count = self._finished
-        nan = torch.full((), float("nan"), device=count.device)
-        means = self._finished_reward / (count.clamp(min=1.0) * episode_length_s)
-        log = {
-            f"Episode_Reward/{name}": torch.where(count > 0, mean, nan)
-            for name, mean in zip(self._terms, means, strict=True)
-        }
+        log = per_ended_episode(
+            "Episode_Reward", list(self._terms), self._finished_reward, self._finished, per=episode_length_s
+        )
         self._finished.zero_()
         self._finished_reward.zero_()
         return log

@@ -8,7 +8,7 @@ import torch
 
 from asap_robotics.config import TerminationTerm
 from asap_robotics.env_view import EnvView
-from asap_robotics.managers.binding import bind
+from asap_robotics.managers.binding import bind, per_ended_episode
 from asap_robotics.mdp.term import Term
 
 NON_FINITE = "non_finite"
@@ -57,13 +57,7 @@ class TerminationManager:
     def log(self) -> dict[str, torch.Tensor]:
         """``Episode_Termination/<name>``: the share of the episodes ended since the last call that it
         ended (NaN where none ended); the counts start again."""
-        count = self._finished
-        nan = torch.full((), float("nan"), device=count.device)
-        rates = self._finished_by / count.clamp(min=1.0)
-        log = {
-            f"Episode_Termination/{name}": torch.where(count > 0, rate, nan)
-            for name, rate in zip(self.names, rates, strict=True)
-        }
+        log = per_ended_episode("Episode_Termination", list(self.names), self._finished_by, self._finished)
         self._finished.zero_()
         self._finished_by.zero_()
         return log
