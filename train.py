@@ -36,7 +36,7 @@ from asap_robotics.run_folder import CONFIG, METRICS, read_config
 from asap_robotics.speed import SpeedSwitches
 
 # torch, rsl-rl, MuJoCo-Warp and Warp load only once the arguments have been parsed and checked, so that
-# --help and a bad argument answer in well under a second (heavy_imports, in train()).
+# --help and a bad argument answer in well under a second (they are imported inside train()).
 if TYPE_CHECKING:
     from asap_robotics.config import EnvConfig
     from asap_robotics.env import Env
