@@ -7,11 +7,12 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
 
     python benchmarks/campaign.py status
         the plan: every chunk, its state and its runs' sum of solo GPU-seconds
-    python benchmarks/campaign.py next --budget-s 540 --out $OUT [--chunk NAME] [--mps]
-        on the GPU machine: train the next todo chunk (or NAME) for --budget-s seconds, all its runs at
-        once (benchmarks/seeds.py), in --root (default /tmp/campaign/NAME, which back-to-back calls of one
-        lease share; a run goes on from its newest checkpoint). Writes to --out the chunk's archive
-        (NAME.tar.gz: every run's newest checkpoint, config, metrics and log), its launcher log and
+    python benchmarks/campaign.py next --budget-s 540 --out $OUT [--chunk NAME ...] [--mps]
+        on the GPU machine: train the next todo chunk (or the NAMEs in turn, each for what is left of
+        --budget-s), all its runs at once (benchmarks/seeds.py), in --root/NAME (default
+        /tmp/campaign/NAME, which back-to-back calls of one lease share; a run goes on from its newest
+        checkpoint, and a chunk whose runs are all done only packs again). Writes to --out each chunk's
+        archive (NAME.tar.gz: every run's newest checkpoint, config, metrics and log), its launcher log and
         NAME.json (card, wall time, GPU use sampled every 15 s, each run's progress). --mps runs the runs
         under CUDA's multi-process service, so that their kernels share the card instead of taking turns;
         it falls back to taking turns if the daemon does not serve a client.
@@ -155,16 +156,39 @@ class GpuSampler(threading.Thread):
         self._halt.set()
 
 
-def train_chunk(args: argparse.Namespace) -> int:
-    import seeds  # benchmarks/seeds.py, beside this file
+def train_chunks(args: argparse.Namespace) -> int:
+    """Train the chunks named (or the next todo one) in turn, each with what is left of the budget.
 
-    chunk = find_chunk(load_plan(args.plan), args.chunk)
-    name = chunk["name"]
-    if chunk["state"] == "blocked":
-        raise ValueError(f"chunk {name} is blocked: {chunk.get('blocked_by', 'see the plan')}")
-    root = args.root or f"/tmp/campaign/{name}"
+    A lease's later call names the chunk it went on with first and the next after it: a chunk whose runs
+    are all done packs again at once and hands the rest of the call to the next one."""
+    plan = load_plan(args.plan)
+    chunks = [find_chunk(plan, name) for name in args.chunk] if args.chunk else [find_chunk(plan, None)]
+    for chunk in chunks:
+        if chunk["state"] == "blocked":
+            raise ValueError(f"chunk {chunk['name']} is blocked: {chunk.get('blocked_by', 'see the plan')}")
     os.makedirs(args.out, exist_ok=True)
     mps = start_mps() if args.mps else False
+    deadline = time.time() + args.budget_s
+    code = 0
+    try:
+        for chunk in chunks:
+            left = deadline - time.time()
+            if left < args.min_chunk_s:
+                print(f"chunk {chunk['name']}: not started, {left:.0f} s of the budget left", flush=True)
+                continue
+            code = train_chunk(chunk, args, left, mps) or code
+    finally:
+        if mps:
+            stop_mps()
+    return code
+
+
+def train_chunk(chunk: dict[str, Any], args: argparse.Namespace, budget_s: float, mps: bool) -> int:
+    """Train one chunk's runs side by side for ``budget_s``; write its archive and report to ``args.out``."""
+    import seeds  # benchmarks/seeds.py, beside this file
+
+    name = chunk["name"]
+    root = os.path.join(args.root, name) if args.root else f"/tmp/campaign/{name}"
     carried = os.path.join(CARRIED_ARCHIVES, f"{name}.tar.gz")
     seeds_argv = [
         "--task", chunk["task"],
@@ -173,11 +197,11 @@ def train_chunk(args: argparse.Namespace) -> int:
         "--num-envs", str(chunk["num_envs"]),
         "--max-iterations", str(chunk["iterations"]),
         "--root", root,
-        "--budget-s", str(args.budget_s),
+        "--budget-s", str(round(budget_s)),
         "--grace-s", str(args.grace_s),
         "--archive-out", os.path.join(args.out, f"{name}.tar.gz"),
     ]  # fmt: skip
-    if os.path.isfile(carried):
+    if os.path.isfile(carried):  # unpack keeps a run the root already has as far
         seeds_argv += ["--archive-in", carried]
     print(f"chunk {name}: {' '.join(seeds_argv)}", flush=True)
     sampler = GpuSampler()
@@ -187,8 +211,6 @@ def train_chunk(args: argparse.Namespace) -> int:
         code = seeds.main(seeds_argv)
     finally:
         sampler.halt()
-        if mps:
-            stop_mps()
     report = read_json(os.path.join(root, "status.json"))
     runs = {run: overflow_and_progress(os.path.join(root, run)) for run in run_names(chunk)}
     write_json(
@@ -298,10 +320,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("status", help="the plan and each chunk's state")
     train = sub.add_parser("next", help="on the GPU machine: train the next todo chunk within a budget")
-    train.add_argument("--chunk", help="the chunk to train (default: the first todo one)")
+    train.add_argument("--chunk", nargs="+", help="the chunks to train in turn (default: the first todo one)")
     train.add_argument("--budget-s", type=float, default=540.0, help="training wall time (default 540)")
     train.add_argument("--grace-s", type=float, default=30.0, help="time a stopped run gets to save")
-    train.add_argument("--root", help="run folders (default /tmp/campaign/<chunk>)")
+    train.add_argument("--root", help="where each chunk's run folder goes (default /tmp/campaign)")
+    train.add_argument(
+        "--min-chunk-s", type=float, default=150.0, help="start no chunk with less budget left (default 150)"
+    )
     train.add_argument("--out", default=os.environ.get("OUT", "runs/campaign_out"), help="where results go")
     train.add_argument("--mps", action="store_true", help="run the runs under CUDA's multi-process service")
     land = sub.add_parser("finish", help="here: land a trained chunk's archive in results/ and mark it done")
@@ -332,7 +357,7 @@ def main(argv: list[str] | None = None) -> int:
             show_status(load_plan(args.plan))
             return 0
         if args.command == "next":
-            return train_chunk(args)
+            return train_chunks(args)
         if args.command == "finish":
             return finish_chunk(args)
     except ValueError as error:

@@ -48,6 +48,23 @@ def test_a_bad_plan_or_chunk_name_is_one_line(tmp_path: Path) -> None:
         campaign.find_chunk(campaign.load_plan(str(path)), "b")
 
 
+def test_next_starts_no_chunk_the_budget_left_cannot_hold(tmp_path: Path, capsys) -> None:
+    chunks = [
+        {"name": name, "task": "reach", "algos": ["ppo"], "seeds": [7], "iterations": 2, "num_envs": 8,
+         "solo_gpu_s": 1, "state": "todo"}
+        for name in ("first", "second")
+    ]  # fmt: skip
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({"chunks": chunks}))
+    argv = ["--plan", str(plan), "next", "--chunk", "first", "second", "--budget-s", "60"]
+    argv += ["--min-chunk-s", "120", "--out", str(tmp_path / "out"), "--root", str(tmp_path / "runs")]
+    assert campaign.main(argv) == 0
+    said = capsys.readouterr().out
+    assert "chunk first: not started" in said and "chunk second: not started" in said
+    assert not (tmp_path / "runs").exists()
+    assert campaign.main([*argv[:4], "third"]) == 2  # an unknown chunk is refused before anything starts
+
+
 @pytest.mark.slow
 def test_a_chunk_trains_with_next_and_lands_with_finish(tmp_path: Path) -> None:
     chunk = {"name": "tiny", "task": "reach", "algos": ["ppo", "asap"], "seeds": [7], "iterations": 2}
@@ -56,6 +73,7 @@ def test_a_chunk_trains_with_next_and_lands_with_finish(tmp_path: Path) -> None:
     out, root, results = tmp_path / "out", tmp_path / "runs", tmp_path / "results"
     argv = ["--plan", str(plan), "next", "--budget-s", "300", "--out", str(out), "--root", str(root)]
     assert campaign.main(argv) == 0
+    assert (root / "tiny" / "ppo_s7" / "model_1.pt").is_file()
     report = json.loads((out / "tiny.json").read_text())
     assert report["finished"] and set(report["runs"]) == {"ppo_s7", "asap_s7"}
     assert all(run["overflowed_world_steps"] == 0 for run in report["runs"].values())
