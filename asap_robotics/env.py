@@ -43,7 +43,7 @@ from asap_robotics.managers import (
     TerminationManager,
 )
 from asap_robotics.mdp.term import Term
-from asap_robotics.sim import BUFFER_OVERFLOWS, Simulation, resolve_device
+from asap_robotics.sim import BUFFER_OVERFLOWS, OVERFLOW_LOG_KEYS, Simulation, resolve_device
 from asap_robotics.terrain import TerrainCurriculum, generate_terrain
 
 if TYPE_CHECKING:
@@ -501,6 +501,8 @@ class Env(VecEnv):
             log["Curriculum/terrain_levels"] = self.terrain_levels.mean_level()
         log["Sim/non_finite_resets"] = (self.non_finite_resets - self._non_finite_resets_logged).float()
         self._non_finite_resets_logged.copy_(self.non_finite_resets)
-        log["Sim/contact_overflows"] = (self._overflow_steps - self._overflow_steps_logged).sum().float()
+        overflowed = self._overflow_steps - self._overflow_steps_logged
+        for key, count in zip(OVERFLOW_LOG_KEYS, overflowed, strict=True):
+            log[key] = count.float()
         self._overflow_steps_logged.copy_(self._overflow_steps)
         return log

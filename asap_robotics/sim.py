@@ -62,13 +62,22 @@ BUFFER_OVERFLOWS: dict[str, tuple[int, str]] = {
     # kind -> (MuJoCo-Warp's overflow bits, what to enlarge)
     "contacts": (int(OverflowType.BROADPHASE | OverflowType.NARROWPHASE), "SimConfig.nconmax"),
     "constraint rows": (int(OverflowType.NEFC | OverflowType.NJMAX_NNZ), "SimConfig.njmax"),
-    "convex-collision contacts": (int(OverflowType.CCD | OverflowType.EPA_HORIZON), "SimConfig.nconmax"),
+    "convex-collision contacts": (int(OverflowType.CCD), "SimConfig.nconmax"),
+    # Not a buffer: EPA gave up on a degenerate penetration (its horizon holds MJ_MAX_EPAHORIZON edges)
+    # and that contact was dropped; no setting of ours enlarges it.
+    "EPA horizon": (int(OverflowType.EPA_HORIZON), "nothing: MuJoCo-Warp's MJ_MAX_EPAHORIZON"),
     "height-field prisms": (int(OverflowType.HFIELD), "the height field's cell size"),
     "contact-sensor matches": (int(OverflowType.CONTACT_MATCH), "the contact sensors' match limit"),
 }
 """Buffers whose overflow drops contacts or constraints. MuJoCo-Warp marks an overflow in a per-world
 bitmask and goes on without what did not fit; the solver's iteration limits (also in that mask) are not
 overflows and are not counted."""
+
+OVERFLOW_LOG_KEYS = tuple(
+    "Sim/overflows/" + kind.lower().replace(" ", "_").replace("-", "_") for kind in BUFFER_OVERFLOWS
+)
+"""Each kind's per-iteration log key (world-steps in which it overflowed), so that a run's metrics say which
+buffer to enlarge. (Runs trained before the split logged their sum as ``Sim/contact_overflows``.)"""
 
 
 CPU_TORCH_THREADS = 1

@@ -47,6 +47,11 @@ from asap_robotics.files import portable_path, read_json, write_json  # noqa: E4
 from asap_robotics.run_folder import RUN_FILES, read_metrics  # noqa: E402
 
 PLAN = os.path.join(ROOT, "results", "campaign.json")
+OVERFLOW_PREFIX = "Sim/overflows/"
+"""A run's per-kind buffer-overflow counts in its metrics history (asap_robotics.sim.OVERFLOW_LOG_KEYS;
+not imported, so that this module stays light)."""
+LEGACY_OVERFLOW_KEY = "Sim/contact_overflows"
+"""Their sum, as runs trained before the split logged it."""
 STATES = ("todo", "running", "done", "blocked")
 CARRIED_ARCHIVES = os.path.join(ROOT, "runs", "campaign")
 """Where a lease finds the archive an earlier lease brought back (carry runs/campaign/NAME.tar.gz)."""
@@ -231,13 +236,20 @@ def train_chunk(chunk: dict[str, Any], args: argparse.Namespace, budget_s: float
 
 
 def overflow_and_progress(run_dir: str) -> dict[str, Any]:
-    """A run's contact-buffer overflows (world-steps, summed over its whole history) and its wall time."""
+    """A run's buffer overflows (world-steps over its whole history: in all and per kind) and its card."""
     metrics = read_metrics(run_dir)
     if not metrics:
         return {"overflowed_world_steps": None}
     history = metrics.get("history", [])
+    overflows: dict[str, int] = {}
+    for record in history:
+        for key, count in record.items():
+            if key.startswith(OVERFLOW_PREFIX) or key == LEGACY_OVERFLOW_KEY:
+                kind = key.removeprefix(OVERFLOW_PREFIX).removeprefix("Sim/")
+                overflows[kind] = overflows.get(kind, 0) + int(count)
     return {
-        "overflowed_world_steps": int(sum(h.get("Sim/contact_overflows", 0) for h in history)),
+        "overflowed_world_steps": int(sum(overflows.values())),
+        "overflowed_world_steps_by_kind": overflows,
         "non_finite_resets": int(sum(h.get("Sim/non_finite_resets", 0) for h in history)),
         "device_name": metrics.get("device_name"),
     }

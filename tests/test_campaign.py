@@ -105,3 +105,18 @@ def test_a_chunk_trains_with_next_and_lands_with_finish(tmp_path: Path) -> None:
     # A second finish refuses nothing but finds no chunk left to train.
     with pytest.raises(ValueError, match="no chunk is left"):
         campaign.find_chunk(campaign.load_plan(str(plan)), None)
+
+
+def test_a_runs_overflows_are_counted_per_kind_old_runs_as_their_sum(tmp_path: Path) -> None:
+    history = [
+        {"iteration": 1, "Sim/overflows/contacts": 0, "Sim/overflows/epa_horizon": 2},
+        {"iteration": 2, "Sim/overflows/contacts": 1, "Sim/overflows/epa_horizon": 3},
+    ]
+    (tmp_path / "metrics.json").write_text(json.dumps({"history": history}))
+    found = campaign.overflow_and_progress(str(tmp_path))
+    assert found["overflowed_world_steps"] == 6
+    assert found["overflowed_world_steps_by_kind"] == {"contacts": 1, "epa_horizon": 5}
+    (tmp_path / "metrics.json").write_text(json.dumps({"history": [{"Sim/contact_overflows": 4}] * 2}))
+    assert campaign.overflow_and_progress(str(tmp_path))["overflowed_world_steps_by_kind"] == {
+        "contact_overflows": 8
+    }

@@ -199,7 +199,8 @@ def test_overflow_is_reported_when_nconmax_is_too_small(capsys: pytest.CaptureFi
     capsys.readouterr()
     for _ in range(24):
         _, _, _, extras = env.step(OPEN_HOLD.expand(2, -1))
-    assert extras["log"]["Sim/contact_overflows"] > 0
+    assert extras["log"]["Sim/overflows/contacts"] > 0
+    assert extras["log"]["Sim/overflows/epa_horizon"] == 0  # each kind is counted apart
     found = env.report_overflows()
     assert found.get("contacts", 0) > 0
     err = capsys.readouterr().err
