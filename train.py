@@ -31,7 +31,7 @@ from asap_robotics.files import (
     read_json,
     write_json,
 )
-from asap_robotics.rl.config import ALGORITHMS, LAYOUTS, METHODS, train_cfg
+from asap_robotics.rl.config import ALGORITHMS, LAYOUTS, METHODS, TEMPORAL_FORMS, train_cfg
 from asap_robotics.run_folder import CONFIG, METRICS, read_config
 from asap_robotics.speed import SpeedSwitches
 
@@ -56,7 +56,8 @@ CPU_NUM_ENVS = 256
 CPU_MAX_ITERATIONS = 500
 
 SMOOTHNESS_FLAGS: dict[str, str] = {
-    # algorithm keyword argument -> what its flag sets; which algos take it comes from their constructors
+    # setting (rl.config.COMMAND_LINE_TERMS) -> what its flag sets; which algos take it comes from their
+    # terms dataclasses (rl.config.METHODS)
     "lambda_s": "spatial weight λS (ASAP: alignment with the prediction; CAPS: perturbed-state term)",
     "lambda_p": "predictor weight λP",
     "lambda_t": "temporal weight λT (ASAP, Grad-CAPS: second difference; CAPS: consecutive means)",
@@ -114,7 +115,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     for name, what in SMOOTHNESS_FLAGS.items():
         takers = ", ".join(algos_taking(name)) or "no algo"
         if name == "temporal_form":
-            p.add_argument(flag(name), choices=["reference", "paper"], help=f"{what}; for {takers}")
+            p.add_argument(flag(name), choices=TEMPORAL_FORMS, help=f"{what}; for {takers}")
         else:
             p.add_argument(
                 flag(name), type=float, help=f"{what}; for {takers} (default: the task's, else the algo's)"

@@ -6,12 +6,14 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from dataclasses import fields as dataclass_fields
 
 import pytest
 
+import tasks
 import train
 from asap_robotics import cli
-from asap_robotics.rl.config import ALGORITHMS, METHODS
+from asap_robotics.rl.config import ALGORITHMS, COMMAND_LINE_TERMS, METHODS, train_cfg
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -30,10 +32,27 @@ def test_which_algo_takes_which_flag_is_what_the_constructors_take() -> None:
         "lambda_t": ["asap", "caps", "gradcaps"],
         "temporal_form": ["asap", "gradcaps"],
     }
-    # The light table the command line reads, against the algorithm classes themselves.
+    assert tuple(train.SMOOTHNESS_FLAGS) == COMMAND_LINE_TERMS
+    # The light terms dataclasses the configs and the command line read, against the algorithm classes:
+    # the same names with the same defaults.
+    loop_options = train.algorithm_defaults("ppo")
     for algo in ALGORITHMS:
-        takes = tuple(name for name in train.SMOOTHNESS_FLAGS if name in train.algorithm_defaults(algo))
-        assert METHODS[algo].smoothness_flags == takes, algo
+        own = {k: v for k, v in train.algorithm_defaults(algo).items() if k not in loop_options}
+        terms = {f.name: f.default for f in dataclass_fields(METHODS[algo].terms)}
+        assert terms == own, algo
+
+
+def test_a_smoothness_setting_a_method_lacks_fails_when_the_config_is_built() -> None:
+    agent = tasks.get("reach").agent_config()
+    agent.smoothness["asap"]["lamda_s"] = 0.5
+    with pytest.raises(ValueError, match=r"ASAP has no setting 'lamda_s'; choose from: lambda_s, lambda_p"):
+        train_cfg(agent, "ppo")  # every algo's settings are checked, not only the trained one's
+    agent = tasks.get("reach").agent_config()
+    with pytest.raises(ValueError, match="L2C2 has no setting 'lambda_s'"):
+        train_cfg(agent, "l2c2", {"lambda_s": 0.5})
+    agent.smoothness["gradcaps"] = {"temporal_form": "papper"}
+    with pytest.raises(ValueError, match="unknown temporal_form 'papper'; choose one of: reference, paper"):
+        train_cfg(agent, "gradcaps")
 
 
 @pytest.mark.parametrize(

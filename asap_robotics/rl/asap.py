@@ -43,19 +43,15 @@ Loss-dict keys (tensorboard ``Loss/<key>``): ``asap_L_S``, ``asap_L_P``, ``asap_
 
 from __future__ import annotations
 
-from typing import ClassVar, Literal
+from typing import ClassVar
 
 import torch
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
 
+from asap_robotics.rl.config import TEMPORAL_EPS, TemporalForm
 from asap_robotics.rl.models import PredictorMLPModel
 from asap_robotics.rl.smooth_ppo import ActorPass, SmoothPPO, masked_mean, row_weights
-
-TemporalForm = Literal["reference", "paper"]
-
-TEMPORAL_EPS = 1e-4
-"""ε of L_T in both forms (the reference code's constant)."""
 
 
 def prediction_loss(

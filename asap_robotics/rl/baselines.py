@@ -26,7 +26,8 @@ from rsl_rl.models import MLPModel
 from rsl_rl.modules import GaussianDistribution, HeteroscedasticGaussianDistribution
 from rsl_rl.storage import RolloutStorage
 
-from asap_robotics.rl.asap import TEMPORAL_EPS, TemporalForm, temporal_loss
+from asap_robotics.rl.asap import temporal_loss
+from asap_robotics.rl.config import TEMPORAL_EPS, TemporalForm
 from asap_robotics.rl.smooth_ppo import ActorPass, ActorState, SmoothPPO, masked_mean, row_weights
 
 

@@ -3,25 +3,114 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal, get_args
 
 MLP_ACTOR = "rsl_rl.models:MLPModel"
 
 
+TemporalForm = Literal["reference", "paper"]
+"""How the Grad-CAPS term L_T is written: as the reference code or as the paper writes it."""
+TEMPORAL_FORMS: tuple[str, ...] = get_args(TemporalForm)
+TEMPORAL_EPS = 1e-4
+"""ε of L_T in both forms (the reference code's constant)."""
+
+
+@dataclass
+class PPOTerms:
+    """Plain PPO has no smoothness term."""
+
+
+@dataclass
+class ASAPTerms:
+    """ASAP's loss weights (Kwak & Hwang, AAAI 2026); each task sets the paper's λ for it."""
+
+    lambda_s: float = 1.0
+    """λS, the spatial term: the policy at s_t against the predictor's guess from s_{t-1}."""
+    lambda_p: float = 0.02
+    """λP, the predictor term: the predictor from s_{t-1} against the policy at s_t."""
+    lambda_t: float = 0.1
+    """λT, the temporal Grad-CAPS term on the second difference of the actions."""
+    temporal_form: TemporalForm = "reference"
+    """How L_T is written (:data:`TemporalForm`)."""
+    temporal_eps: float = TEMPORAL_EPS
+    """L_T's ε (:data:`TEMPORAL_EPS`)."""
+
+
+@dataclass
+class CAPSTerms:
+    """CAPS's settings (Mysore et al., 2021), on the action mean μ."""
+
+    lambda_t: float = 0.1
+    """λT, the temporal term ``0.5·mse(μ(s_t), μ(s_{t-1}))``."""
+    lambda_s: float = 0.5
+    """λS, the spatial term ``0.5·mse(μ(s_t), μ(s_t + N(0, σ²)))``."""
+    sigma: float = 0.2
+    """σ of the spatial term's perturbation of the raw observation."""
+
+
+@dataclass
+class L2C2Terms:
+    """L2C2's settings (Kobayashi, 2022): its weights adapt to how far the sampled state s̄ is from s."""
+
+    sigma: float = 1.0
+    """σ, scale of the sampling box (needs 0 < σ·λ_lower < λ_upper)."""
+    lambda_lower: float = 0.1
+    """λ_lower, the policy term's weight at the edge of the box."""
+    lambda_upper: float = 10.0
+    """λ_upper, the policy term's weight as s̄ approaches s."""
+    beta: float = 0.1
+    """β, the value term's weight relative to the policy term's."""
+
+
+@dataclass
+class GradCAPSTerms:
+    """Grad-CAPS's settings: the temporal term of ASAP alone."""
+
+    lambda_t: float = 0.1
+    """λT, the temporal term on the second difference of the actions."""
+    temporal_form: TemporalForm = "reference"
+    """How L_T is written (:data:`TemporalForm`)."""
+    temporal_eps: float = TEMPORAL_EPS
+    """L_T's ε (:data:`TEMPORAL_EPS`)."""
+
+
+COMMAND_LINE_TERMS: tuple[str, ...] = ("lambda_s", "lambda_p", "lambda_t", "temporal_form")
+"""The settings train.py has a flag for (``--lambda-s`` ...): each sets the chosen algo's field so named."""
+
+
 @dataclass(frozen=True)
 class Method:
-    """A training method: what builds it, what tables call it and which λ flags it takes."""
+    """A training method: what builds it, what tables call it and which settings it takes."""
 
     label: str
     """How tables and plots name it."""
     algorithm: str
     """rsl-rl class path of its algorithm."""
+    terms: type = PPOTerms
+    """Its settings, as a dataclass whose fields are keyword arguments of the algorithm class, with the same
+    defaults (a test holds the two together); here so that configs and train.py check names and values
+    without importing torch."""
     actor: str = MLP_ACTOR
     """rsl-rl class path of its actor model."""
-    smoothness_flags: tuple[str, ...] = ()
-    """The keyword arguments of its algorithm class that train.py's λ flags set; here so that train.py
-    can check and explain its flags without importing torch (a test holds it to the constructors)."""
+
+    @property
+    def smoothness_flags(self) -> tuple[str, ...]:
+        """Its settings that train.py's flags set."""
+        names = {f.name for f in fields(self.terms)}
+        return tuple(name for name in COMMAND_LINE_TERMS if name in names)
+
+    def check_terms(self, settings: dict[str, Any], where: str) -> None:
+        """A one-line error for a setting the method does not have or a temporal form it does not know."""
+        names = [f.name for f in fields(self.terms)]
+        for name, value in settings.items():
+            if name not in names:
+                choices = ", ".join(names) or "none"
+                raise ValueError(f"{where}: {self.label} has no setting {name!r}; choose from: {choices}")
+            if name == "temporal_form" and value not in TEMPORAL_FORMS:
+                raise ValueError(
+                    f"{where}: unknown temporal_form {value!r}; choose one of: {', '.join(TEMPORAL_FORMS)}"
+                )
 
 
 METHODS: dict[str, Method] = {
@@ -29,16 +118,11 @@ METHODS: dict[str, Method] = {
     # that every method trains in the same loop: the same host work per mini-batch, the same random draws.
     "ppo": Method("PPO", "asap_robotics.rl.smooth_ppo:SmoothPPO"),
     "asap": Method(
-        "ASAP",
-        "asap_robotics.rl.asap:ASAP",
-        actor="asap_robotics.rl.models:PredictorMLPModel",
-        smoothness_flags=("lambda_s", "lambda_p", "lambda_t", "temporal_form"),
+        "ASAP", "asap_robotics.rl.asap:ASAP", ASAPTerms, actor="asap_robotics.rl.models:PredictorMLPModel"
     ),
-    "caps": Method("CAPS", "asap_robotics.rl.baselines:CAPS", smoothness_flags=("lambda_s", "lambda_t")),
-    "l2c2": Method("L2C2", "asap_robotics.rl.baselines:L2C2"),
-    "gradcaps": Method(
-        "Grad-CAPS", "asap_robotics.rl.baselines:GradCAPS", smoothness_flags=("lambda_t", "temporal_form")
-    ),
+    "caps": Method("CAPS", "asap_robotics.rl.baselines:CAPS", CAPSTerms),
+    "l2c2": Method("L2C2", "asap_robotics.rl.baselines:L2C2", L2C2Terms),
+    "gradcaps": Method("Grad-CAPS", "asap_robotics.rl.baselines:GradCAPS", GradCAPSTerms),
 }
 """The methods by the name ``--algo`` takes, in the order tables list them (PPO, the baseline, first)."""
 
@@ -106,8 +190,9 @@ class AgentConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO hyperparameters."""
     smoothness: dict[str, dict[str, Any]] = field(default_factory=dict)
-    """Per-algo keyword arguments of the smoothness methods (e.g. ``{"asap": {"lambda_s": 1.0}}``); the
-    algorithm classes' own defaults fill in what a task does not set."""
+    """Per-algo settings of the smoothness methods (e.g. ``{"asap": {"lambda_s": 1.0}}``), fields of the
+    method's ``terms`` dataclass (:data:`METHODS`; a name it lacks fails when the config is built); its
+    defaults fill in what a task does not set."""
     capture_update: bool | None = None
     """Run every PPO mini-batch step (forward, losses, backward, clipping, Adam step, adaptive learning
     rate) as one CUDA-graph replay with no host synchronization (:mod:`asap_robotics.rl.captured_update`).
@@ -133,7 +218,10 @@ def train_cfg(agent: AgentConfig, algo: str, overrides: dict[str, Any] | None = 
             f"{agent.experiment_name}: smoothness settings for unknown algo {unknown[0]!r}; "
             f"choose one of: {', '.join(ALGORITHMS)}"
         )
+    for name, settings in agent.smoothness.items():
+        METHODS[name].check_terms(settings, f"{agent.experiment_name} smoothness[{name!r}]")
     method = METHODS[algo]
+    method.check_terms(overrides or {}, f"{agent.experiment_name} {algo}")
     algorithm: dict[str, Any] = {"class_name": method.algorithm, **asdict(agent.ppo)}
     if agent.capture_update is not None:  # left out, SmoothPPO decides by the device
         algorithm["capture_update"] = agent.capture_update
