@@ -208,7 +208,7 @@ def train_cfg(agent: AgentConfig, algo: str, overrides: dict[str, Any] | None = 
     """The rsl-rl ``OnPolicyRunner`` config dict for ``agent`` trained with ``algo``.
 
     ``overrides`` are extra keyword arguments of the algorithm (e.g. ``{"lambda_s": 0.5}``), applied on top
-    of the task's defaults for that algo.
+    of the task's defaults for that algo; a smoothness setting among them must be one of ``algo``'s.
     """
     if algo not in ALGORITHMS:
         raise ValueError(f"unknown algo {algo!r}; choose one of: {', '.join(ALGORITHMS)}")
@@ -221,7 +221,11 @@ def train_cfg(agent: AgentConfig, algo: str, overrides: dict[str, Any] | None = 
     for name, settings in agent.smoothness.items():
         METHODS[name].check_terms(settings, f"{agent.experiment_name} smoothness[{name!r}]")
     method = METHODS[algo]
-    method.check_terms(overrides or {}, f"{agent.experiment_name} {algo}")
+    # Overrides may also be PPO's or the update loop's keyword arguments; a smoothness setting must be this
+    # method's.
+    term_names = {f.name for m in METHODS.values() for f in fields(m.terms)}
+    given_terms = {name: value for name, value in (overrides or {}).items() if name in term_names}
+    method.check_terms(given_terms, f"{agent.experiment_name} {algo}")
     algorithm: dict[str, Any] = {"class_name": method.algorithm, **asdict(agent.ppo)}
     if agent.capture_update is not None:  # left out, SmoothPPO decides by the device
         algorithm["capture_update"] = agent.capture_update
