@@ -101,7 +101,7 @@ def common_arguments() -> argparse.ArgumentParser:
     p.add_argument(
         "--seed", type=int, default=0, help="seed of the evaluation env and the action samples (default 0)"
     )
-    p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
+    p.add_argument("--device", default="auto", help=cli.DEVICE_FORMS)
     return p
 
 
@@ -543,10 +543,16 @@ def release_command(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "compare":
-        return compare_command(parse_compare_args(argv[1:]))
-    if argv and argv[0] == "release":
-        return release_command(parse_release_args(argv[1:]))
-    return play(parse_play_args(argv))
+        args = parse_compare_args(argv[1:])
+        command = compare_command
+    elif argv and argv[0] == "release":
+        args = parse_release_args(argv[1:])
+        command = release_command
+    else:
+        args = parse_play_args(argv)
+        command = play
+    cli.check_device_name("--device", getattr(args, "device", None))
+    return command(args)
 
 
 if __name__ == "__main__":

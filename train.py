@@ -103,7 +103,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--seed", type=int, help="seed (default: the task's, 42); each torchrun rank adds its rank"
     )
-    p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
+    p.add_argument("--device", default="auto", help=cli.DEVICE_FORMS)
     p.add_argument("--run-dir", help="run folder (default: runs/<task>/<date>_<algo>_s<seed>)")
     p.add_argument(
         "--resume",
@@ -173,6 +173,7 @@ def check_values(args: argparse.Namespace) -> None:
     """One-line errors for values no run can take, before anything is built or written."""
     for name in ("num_envs", "max_iterations", "save_interval", "video_interval", "video_length"):
         cli.check_positive(flag(name), getattr(args, name))
+    cli.check_device_name("--device", args.device)
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed must be ≥ 0, got {args.seed}")
     for name in SMOOTHNESS_FLAGS:

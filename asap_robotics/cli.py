@@ -66,3 +66,17 @@ def check_folder_path(name: str, path: str | None) -> None:
         raise ValueError(f"{name} is empty; give a folder")
     if path and os.path.exists(path) and not os.path.isdir(path):
         raise ValueError(f"{name} {path} is a file; give a folder (new or existing)")
+
+
+DEVICE_FORMS = "auto, cpu, cuda, cuda:N"
+"""What a ``--device`` may say; whether this machine has it is checked once torch is imported."""
+
+
+def check_device_name(name: str, device: str | None) -> None:
+    """Refuse a device string no machine has (``tpu``, ``cuda:x``) before the slow imports."""
+    if device is None or device in ("auto", "cpu", "cuda"):
+        return
+    index = device.removeprefix("cuda:")
+    if device.startswith("cuda:") and index.isdigit():
+        return
+    raise ValueError(f"unknown {name} {device!r}; choose one of: {DEVICE_FORMS}")

@@ -63,6 +63,8 @@ def test_a_smoothness_setting_a_method_lacks_fails_when_the_config_is_built() ->
             [["--help"], ["--task", "juggle"], ["--num-envs", "many"], ["--lambda-s", "0.5"]],
             "error: --lambda-s is not used by algo ppo",
         ),
+        ("train.py", [["--device", "tpu"]], "error: unknown --device 'tpu'; choose one of: auto, cpu, cuda"),
+        ("play.py", [["compare", "A", "B", "--device", "cuda:x"]], "error: unknown --device 'cuda:x'"),
         (
             "play.py",
             [["--help"], ["compare", "--help"], ["release", "--help"], ["RUN", "--video", "x.txt"]],
