@@ -32,6 +32,7 @@ protocol::
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import subprocess
@@ -349,9 +350,10 @@ def main(argv: list[str] | None = None) -> int:
     write_json(os.path.join(args.root, "status.json"), report)
     for name, row in report["runs"].items():
         last = row["last_mean_return"]
+        shown = f"{last:.3f}" if last is not None and math.isfinite(last) else "—"  # no episode ended yet
         print(
             f"{name:>14}  {row['state']:<8} {row['iterations_done']:>5}/{target} it  "
-            f"return {last if last is None else f'{last:.3f}'}  newest {row['newest_checkpoint']}",
+            f"return {shown}  newest {row['newest_checkpoint']}",
             flush=True,
         )
     if args.archive_out:
