@@ -511,7 +511,7 @@ def train(args: argparse.Namespace) -> Runner:
         }
         metrics = MetricsFile.for_session(run_dir, fields, session.iteration if resume else None)
 
-    video = training_video(args, env, config["task"], run_dir, cfg["num_steps_per_env"], session.iteration)
+    video = training_video(args, env, runner, config["task"], run_dir, session.iteration)
     train_start = time.time()
     if metrics is not None:
         runner.on_checkpoint = lambda: metrics.write(runner, time.time() - train_start)
@@ -531,13 +531,20 @@ def train(args: argparse.Namespace) -> Runner:
 
 
 def training_video(
-    args: argparse.Namespace, env: Env, task: str, run_dir: str, steps_per_iteration: int, iteration: int
+    args: argparse.Namespace, env: Env, runner: Runner, task: str, run_dir: str, iteration: int
 ) -> TrainingVideo | None:
-    """``--video``: world 0 recorded every ``--video-interval`` iterations (the main process only)."""
+    """``--video``: world 0 recorded every ``--video-interval`` iterations (the main process only), each
+    recording also sent to the run's tensorboard log."""
     if not args.video or int(os.getenv("RANK", "0")) != 0:
         return None
     from asap_robotics.render import RenderError
-    from asap_robotics.training_video import TrainingVideo
+    from asap_robotics.training_video import TrainingVideo, tensorboard_gif
+
+    def to_tensorboard(path: str, started_at: int) -> None:
+        writer = runner.logger.writer  # made when training starts; a tensorboard SummaryWriter by default
+        if hasattr(writer, "_get_file_writer"):
+            tag = f"videos/{os.path.splitext(os.path.basename(path))[0]}"
+            tensorboard_gif(writer, tag, path, started_at, fps=1.0 / env.step_dt)
 
     try:
         return TrainingVideo(
@@ -546,8 +553,9 @@ def training_video(
             os.path.join(run_dir, "videos"),
             args.video_interval,
             args.video_length,
-            steps_per_iteration,
+            runner.cfg["num_steps_per_env"],
             first_iteration=iteration,
+            on_written=to_tensorboard,
         )
     except RenderError as error:
         raise ValueError(f"--video: {error}") from None

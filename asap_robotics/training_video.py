@@ -1,5 +1,6 @@
 """Video while training (``train.py --video``): world 0 of the training env, ``length`` env steps every
-``interval`` iterations, as ``<run>/videos/iteration_<N>.mp4``.
+``interval`` iterations, as ``<run>/videos/iteration_<N>.mp4``, and in tensorboard as an animated GIF
+(``videos/iteration_<N>`` in its Images tab).
 
 Isaac Lab and mjlab record the same way. Only the recorded steps cost anything: after each of them the
 state of world 0 (qpos, qvel) is copied to the host and drawn by MuJoCo's offscreen renderer, off the
@@ -8,6 +9,7 @@ device's hot path; the steps of every other iteration run as they would without 
 
 from __future__ import annotations
 
+import io
 import os
 from collections.abc import Callable
 from contextlib import AbstractContextManager
@@ -33,6 +35,7 @@ class TrainingVideo:
         length: Env steps per recording (≥ 1); it may run past the end of its iteration.
         steps_per_iteration: The rollout length (``num_steps_per_env``).
         first_iteration: Iterations already done when training starts (a resume goes on counting).
+        on_written: Called with each finished mp4's path and the iteration it started at.
     """
 
     def __init__(
@@ -46,6 +49,7 @@ class TrainingVideo:
         first_iteration: int = 0,
         width: int = 640,
         height: int = 480,
+        on_written: Callable[[str, int], None] | None = None,
     ) -> None:
         if interval < 1 or length < 1:
             raise ValueError(f"video interval and length must be at least 1, got {interval} and {length}")
@@ -57,6 +61,7 @@ class TrainingVideo:
         self.fps = 1.0 / env.step_dt
         self.written: list[str] = []
         """The mp4 files finished so far."""
+        self.on_written = on_written
         self._steps = 0
         self._frames_left = 0
         self._writer: AbstractContextManager[Any] | None = None
@@ -80,7 +85,7 @@ class TrainingVideo:
         path = os.path.join(self.folder, f"iteration_{iteration}.mp4")
         self._writer = video_writer(path, fps=self.fps, quality=5.0)
         self._video = self._writer.__enter__()
-        self._path = path
+        self._path, self._iteration = path, iteration
         self._frames_left = self.length
 
     def _finish(self) -> None:
@@ -88,6 +93,8 @@ class TrainingVideo:
         self._writer.__exit__(None, None, None)
         self._writer = self._video = None
         self.written.append(self._path)
+        if self.on_written is not None:
+            self.on_written(self._path, self._iteration)
 
     def close(self) -> None:
         """Finish a recording that training stopped in the middle of, and free the renderer."""
@@ -95,3 +102,26 @@ class TrainingVideo:
             self._finish()
             self._frames_left = 0
         self.renderer.close()
+
+
+def tensorboard_gif(writer: Any, tag: str, video: str, step: int, fps: float, shrink: int = 2) -> None:
+    """Add the mp4 ``video`` to a tensorboard ``SummaryWriter`` as an animated GIF image at ``step``.
+
+    torch's ``add_video`` would make the same GIF through moviepy 1.x, which this project does not depend
+    on; the frames are read back with imageio, shrunk ``shrink`` times on each side, encoded by Pillow and
+    written as the image summary ``add_video`` writes.
+    """
+    import imageio.v3 as iio
+    from PIL import Image
+    from tensorboard.compat.proto.summary_pb2 import Summary
+
+    frames = [Image.fromarray(frame[::shrink, ::shrink]) for frame in iio.imiter(video)]
+    buffer = io.BytesIO()
+    frames[0].save(
+        buffer, format="GIF", save_all=True, append_images=frames[1:], duration=1000.0 / fps, loop=0
+    )
+    image = Summary.Image(
+        height=frames[0].height, width=frames[0].width, colorspace=3, encoded_image_string=buffer.getvalue()
+    )
+    # SummaryWriter's own add_* methods write through this file writer.
+    writer._get_file_writer().add_summary(Summary(value=[Summary.Value(tag=tag, image=image)]), step)
