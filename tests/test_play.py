@@ -351,7 +351,13 @@ def test_bad_input_exits_2_with_one_line(runs: dict[str, Path], tmp_path: Path) 
 
     result = _play_cli(str(runs["ppo"]), "--device", "tpu")
     assert result.returncode == 2
-    assert result.stderr.strip().splitlines()[-1].startswith("error: device 'tpu' is not available here")
+    assert result.stderr.strip().splitlines()[-1] == (
+        "error: unknown --device 'tpu'; choose one of: auto, cpu, cuda, cuda:N"
+    )
+    # Well formed, but not on this machine: said once torch knows the devices.
+    result = _play_cli(str(runs["ppo"]), "--device", "cuda:3")
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines()[-1].startswith("error: device 'cuda:3' is not available here")
     assert "Traceback" not in result.stderr
 
 

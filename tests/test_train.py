@@ -3,7 +3,6 @@ counters, determinism, every algo, and learning."""
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
@@ -286,7 +285,7 @@ def test_video_while_training_records_world_0_every_interval(tmp_path) -> None:
         assert len(images) == frames and images[0].shape == (480, 640, 3)
         assert len({image.tobytes() for image in images}) > 1  # the arm moves
     # Each recording is in tensorboard too, as an animated GIF at half size, at the iteration it started.
-    import PIL.Image
+    import imageio.v3 as iio
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     log = EventAccumulator(str(run), size_guidance={"images": 0})
@@ -295,7 +294,8 @@ def test_video_while_training_records_world_0_every_interval(tmp_path) -> None:
     gif = log.Images("videos/iteration_2")[0]
     assert gif.step == 2 and (gif.width, gif.height) == (320, 240)
     assert gif.encoded_image_string.startswith(b"GIF89a")
-    assert PIL.Image.open(io.BytesIO(gif.encoded_image_string)).n_frames == 24  # every frame of the mp4
+    gif_frames = iio.imread(gif.encoded_image_string, index=None, extension=".gif")
+    assert gif_frames.shape[:3] == (24, 240, 320)  # every frame of the mp4
     with pytest.raises(ValueError, match="--video-interval sets up --video; add --video"):
         train.main([*argv, "--video-interval", "2"])
 
