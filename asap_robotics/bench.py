@@ -48,7 +48,6 @@ import tempfile
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -397,35 +396,6 @@ def update_variants(device: str, compiled_terms: bool = False) -> dict[str, tupl
     return dict(UPDATE_VARIANTS)
 
 
-@dataclass(frozen=True)
-class ReferencePoint:
-    """A published or measured training throughput of a comparable task elsewhere."""
-
-    task: str
-    """Our task it compares with."""
-    name: str
-    """What was measured, and with what."""
-    num_envs: int
-    card: str
-    stepping_env_steps_per_s: float | None
-    """Env steps/s of collection alone, where given."""
-    training_env_steps_per_s: float
-    """Env steps/s including the update."""
-    source: str
-
-
-REFERENCE_POINTS: tuple[ReferencePoint, ...] = (
-    ReferencePoint("anymal_rough", "Isaac Lab G1 rough, rsl-rl", 4096, "RTX 4090", None, 82e3, "published"),
-    ReferencePoint(
-        "anymal_rough", "mjlab 1.6.0 Go1 rough terrain", 4096, "H100", 82e3, 73e3, "measured (issue 21)"
-    ),
-    ReferencePoint(
-        "repose", "Isaac Lab Shadow-hand repose, rsl-rl", 8192, "RTX 4090", None, 170e3, "published"
-    ),
-)
-"""The reference points issue 21 names, beside ours in :func:`format_reference_table`."""
-
-
 def asap_terms_difference(reference: Any, other: Any, device: str, calls: int = 4) -> dict[str, float]:
     """Largest differences between two ASAP algorithms' loss regions, terms and gradients (of the inputs
     and of the predictor head), over ``calls`` calls on fresh random mini-batches of one shape: a region
@@ -678,7 +648,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 
 def format_reference_table(rows: list[dict[str, Any]]) -> str:
-    """Our training throughput per task at its reference world count, beside :data:`REFERENCE_POINTS`."""
+    """Our training throughput per task at its reference world count, beside the task's
+    ``throughput_references`` (comparable tasks elsewhere)."""
     head = (
         "| task | envs | ours: collect | ours: train PPO | ours: train ASAP | reference | its envs, card "
         "| its stepping | its training |"
@@ -692,7 +663,7 @@ def format_reference_table(rows: list[dict[str, Any]]) -> str:
             f"| {millions(r['train']['ppo']['env_steps_per_s'])} "
             f"| {millions(r['train']['asap']['env_steps_per_s'])} "
         )
-        references = [point for point in REFERENCE_POINTS if point.task == r["task"]]
+        references = tasks.get(r["task"]).throughput_references
         if not references:
             lines.append(ours + "| – | – | – | – |")
         for point in references:

@@ -42,6 +42,23 @@ class ReportColumn:
 
 
 @dataclass(frozen=True)
+class ThroughputReference:
+    """A published or measured training throughput of a comparable task elsewhere, for the benchmark's
+    table (``python -m asap_robotics.bench``)."""
+
+    name: str
+    """What was measured, and with what."""
+    num_envs: int
+    card: str
+    stepping_env_steps_per_s: float | None
+    """Env steps/s of collection alone, where given."""
+    training_env_steps_per_s: float
+    """Env steps/s including the update."""
+    source: str
+    """Published, or measured (and where)."""
+
+
+@dataclass(frozen=True)
 class Task:
     """A registered task."""
 
@@ -64,6 +81,8 @@ class Task:
     """A name per action dim, for plot labels (empty: ``action k``)."""
     paper_results: dict[str, tuple[float, float]] = field(default_factory=dict)
     """The ASAP paper's Table 4 (Isaac Lab, rl_games PPO) for this task: algo -> (re, sm)."""
+    throughput_references: tuple[ThroughputReference, ...] = ()
+    """Training throughputs of comparable tasks elsewhere, beside ours in the benchmark's table."""
 
     def _load(self) -> ModuleType:
         return importlib.import_module(self.module)
@@ -126,6 +145,11 @@ TASKS: dict[str, Task] = {
         joint_action_dims=tuple(range(16)),
         action_labels=tuple(f"{name} ({joint})" for joint, name in ALLEGRO_NAMES.items()),
         paper_results={"ppo": (31.90, 2.658), "asap": (32.82, 2.363)},
+        throughput_references=(
+            ThroughputReference(
+                "Isaac Lab Shadow-hand repose, rsl-rl", 8192, "RTX 4090", None, 170e3, "published"
+            ),
+        ),
     ),
     "anymal_rough": Task(
         "anymal_rough",
@@ -140,6 +164,17 @@ TASKS: dict[str, Task] = {
         joint_action_dims=tuple(range(12)),
         action_labels=ANYMAL_JOINTS,
         paper_results={"ppo": (16.69, 3.502), "asap": (16.09, 2.861)},
+        throughput_references=(
+            ThroughputReference("Isaac Lab G1 rough, rsl-rl", 4096, "RTX 4090", None, 82e3, "published"),
+            ThroughputReference(
+                "mjlab 1.6.0 Go1 rough terrain",
+                4096,
+                "H100",
+                82e3,
+                73e3,
+                "measured here by an earlier session",
+            ),
+        ),
     ),
 }
 
