@@ -507,7 +507,7 @@ def test_a_world_whose_state_turns_nan_is_reset_counted_and_training_goes_on(
     )
     assert seen == {"done": True, "episode_length": 0, "state_finite": True}
     history = read_json(str(run / "metrics.json"))["history"]
-    assert [h["Sim/non_finite_resets"] for h in history] == [0, 1, 0]
+    assert [h.get("Sim/non_finite_resets") for h in history] == [None, 1, None]  # a fault only when one
     assert all(math.isfinite(v) for h in history for k, v in h.items() if k.startswith("loss/"))
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("it ")]
     assert [line.endswith("  faults: non_finite_resets 1") for line in lines] == [False, True, False]

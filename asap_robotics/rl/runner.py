@@ -6,8 +6,9 @@
   the curriculum and a mismatched checkpoint is refused with a clear message; a checkpoint that cannot
   be read is a one-line error naming the newest one beside it that can;
 - the env's fault counters (its ``Sim/*`` log entries, e.g. worlds reset for a non-finite state) per
-  iteration in the progress line (when not zero) and in the history, with its ``Curriculum/*`` values
-  (e.g. the mean terrain level);
+  iteration in the progress line and in the history, each only when not zero (a long run's history would
+  otherwise carry a column of zeros per counter), with its ``Curriculum/*`` values (e.g. the mean terrain
+  level);
 - a graceful stop: after SIGINT the current iteration finishes, a checkpoint is saved, training ends;
 - distributed training through torchrun on CUDA (NCCL) and on the CPU (gloo).
 """
@@ -201,11 +202,10 @@ class ProgressLogger(Logger):
                 "collect_time_s": collect_time,
                 "learn_time_s": learn_time,
                 **{f"loss/{k}": float(v) for k, v in loss_dict.items()},
-                **faults,
+                **{k: v for k, v in faults.items() if v},  # absent: none that iteration
                 **curricula,
             }
             self.history.append(record)
-            # Faults only when there are any, to keep the line short.
             happened = ", ".join(f"{k.removeprefix(FAULT_PREFIX)} {v}" for k, v in faults.items() if v)
             print(
                 f"it {it + 1:>5}/{total_it}  steps/s {record['steps_per_s']:>9,.0f} "
