@@ -42,24 +42,31 @@ from asap_robotics.sim2sim.deploy import (
 from asap_robotics.terrain import Terrain
 
 
-class Reach(TaskDeploy):
+class PoseCommandDeploy(TaskDeploy):
+    """A task whose one command is a uniformly drawn pose in the robot's base frame (reach, lift)."""
+
+    def __init__(self, cfg: EnvConfig, model: mujoco.MjModel, terrain: Terrain | None = None) -> None:
+        super().__init__(cfg, model, terrain)
+        assert isinstance(self.command_cfg, mdp.UniformPoseCommandConfig)
+        self.pose_cfg = self.command_cfg
+
+    def resample_command(self, d: mujoco.MjData, rng: np.random.Generator) -> None:
+        self.command = uniform_pose_command(self.pose_cfg, rng)
+
+
+class Reach(PoseCommandDeploy):
     """``tasks.reach``: the Panda hand to a commanded pose (joint states, pose command, last action)."""
 
     reset_events = ("reset_robot_joints",)
 
     def __init__(self, cfg: EnvConfig, model: mujoco.MjModel, terrain: Terrain | None = None) -> None:
         super().__init__(cfg, model, terrain)
-        assert isinstance(self.command_cfg, mdp.UniformPoseCommandConfig)
-        self.pose_cfg = self.command_cfg
         self.hand = object_id(model, mujoco.mjtObj.mjOBJ_BODY, self.pose_cfg.body)
 
     def reset(self, d: mujoco.MjData, rng: np.random.Generator) -> None:
         reset_joints_by_scale(
             self.robot, d, rng, **self.event("reset_robot_joints", mdp.reset_joints_by_scale)
         )
-
-    def resample_command(self, d: mujoco.MjData, rng: np.random.Generator) -> None:
-        self.command = uniform_pose_command(self.pose_cfg, rng)
 
     def observation_terms(self, d: mujoco.MjData) -> dict[str, np.ndarray]:
         return {
@@ -87,7 +94,7 @@ class Reach(TaskDeploy):
         return goal_markers(target_pos, target_quat) + hand
 
 
-class Lift(TaskDeploy):
+class Lift(PoseCommandDeploy):
     """``tasks.lift``: grasp the cube and carry it to a commanded position (arm joints, binary gripper)."""
 
     reset_events = ("reset_object_position",)
@@ -95,8 +102,6 @@ class Lift(TaskDeploy):
 
     def __init__(self, cfg: EnvConfig, model: mujoco.MjModel, terrain: Terrain | None = None) -> None:
         super().__init__(cfg, model, terrain)
-        assert isinstance(self.command_cfg, mdp.UniformPoseCommandConfig)
-        self.pose_cfg = self.command_cfg
         self.cube = self.bodies["object"]
         self.ee = object_id(model, mujoco.mjtObj.mjOBJ_BODY, self.reward_params("reaching_object")["ee_body"])
         self.drop_height = self.cfg.terminations["object_dropping"].params["minimum_height"]
@@ -104,9 +109,6 @@ class Lift(TaskDeploy):
     def reset(self, d: mujoco.MjData, rng: np.random.Generator) -> None:
         params = self.event("reset_object_position", mdp.reset_root_state_uniform)
         reset_root_state_uniform(self.bodies[params.pop("entity")], d, rng, self.origin, **params)
-
-    def resample_command(self, d: mujoco.MjData, rng: np.random.Generator) -> None:
-        self.command = uniform_pose_command(self.pose_cfg, rng)
 
     def observation_terms(self, d: mujoco.MjData) -> dict[str, np.ndarray]:
         return {
