@@ -108,6 +108,10 @@ def test_a_chunk_trains_with_next_and_lands_with_finish(tmp_path: Path) -> None:
 
 
 def test_a_runs_overflows_are_counted_per_kind_old_runs_as_their_sum(tmp_path: Path) -> None:
+    from asap_robotics.sim import OVERFLOW_LOG_KEYS
+
+    # The campaign's light copy of the prefix is the env's.
+    assert OVERFLOW_LOG_KEYS and all(key.startswith(campaign.OVERFLOW_PREFIX) for key in OVERFLOW_LOG_KEYS)
     history = [
         {"iteration": 1, "Sim/overflows/contacts": 0, "Sim/overflows/epa_horizon": 2},
         {"iteration": 2, "Sim/overflows/contacts": 1, "Sim/overflows/epa_horizon": 3},
