@@ -41,6 +41,7 @@ from rsl_rl.models import MLPModel
 import tasks
 from asap_robotics import metrics
 from asap_robotics.cli import first_line
+from asap_robotics.config import EnvConfig
 from asap_robotics.env import Env
 from asap_robotics.files import move_into_superseded, portable_path, write_json
 from asap_robotics.rl.runner import Runner, latest_checkpoint
@@ -97,7 +98,12 @@ def read_run_config(checkpoint: str) -> dict[str, Any]:
 
 
 def load_policy(
-    path: str, num_envs: int = 1, device: str = "auto", seed: int = 0, observation_noise: bool = True
+    path: str,
+    num_envs: int = 1,
+    device: str = "auto",
+    seed: int = 0,
+    observation_noise: bool = True,
+    configure: Callable[[EnvConfig], None] | None = None,
 ) -> Policy:
     """Load a checkpoint (a ``model_*.pt`` file, or a run folder meaning its newest one) into a fresh env
     of its task's training config (the paper's protocol, see the module docstring).
@@ -108,6 +114,8 @@ def load_policy(
 
     Args:
         observation_noise: the task's observation noise on (default, as in training) or off.
+        configure: Edits the env config before the env is built (``benchmarks/contact_budget.py`` gives
+            the policy larger buffers than the task's, to see what it needs).
     """
     checkpoint = os.path.abspath(latest_checkpoint(path))
     config = read_run_config(checkpoint)
@@ -123,6 +131,7 @@ def load_policy(
         # curriculum has not advanced, and a long evaluation does not cross a step of it (reach's comes at
         # 4500 steps) nor move envs between terrain levels.
         evaluation=True,
+        configure=configure,
     )
     train_cfg = copy.deepcopy(config["train_cfg"])
     train_cfg["multi_gpu"] = None

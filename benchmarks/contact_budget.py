@@ -5,21 +5,31 @@ what does not fit is dropped. This script builds the task with generous buffers,
 actions around the default pose, plus, for lift, the scripted grasp of :mod:`asap_robotics.scripted`),
 and prints the most contacts and rows any world had after an env step, with a percentile, and whether
 any overflow happened at the sizes the task configures. The task's ``SimConfig`` sizes come from its output.
+
+``--checkpoint RUN`` drives the worlds with a trained policy instead (sampled actions, its task's
+training env): trained grasps and gaits press harder than random actions, and need more rows. It adds
+the share of world-steps whose rows exceed the task's ``njmax``, which the policy's training dropped.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 
 import numpy as np
 import torch
 import warp as wp
+from tensordict import TensorDict
 
 import tasks
 from asap_robotics.config import EnvConfig
 from asap_robotics.env import Env
+from asap_robotics.evaluate import load_policy
 from asap_robotics.scripted import PickAndLift
+
+ActionSource = Callable[[TensorDict, int], torch.Tensor]
+"""The actions of every world at env step ``step``, given the observations before it."""
 
 
 def per_world_counts(env: Env) -> tuple[np.ndarray, np.ndarray, float]:
@@ -35,23 +45,63 @@ def per_world_counts(env: Env) -> tuple[np.ndarray, np.ndarray, float]:
     return contacts, wp.to_torch(d.nefc).cpu().numpy().copy(), candidates
 
 
-def drive(
-    env: Env, steps: int, noise: float, scripted: bool, seed: int
-) -> tuple[list[np.ndarray], list[np.ndarray], list[float]]:
+def random_actions(env: Env, noise: float, scripted: bool, seed: int) -> ActionSource:
+    """Lift's scripted grasp first (if ``scripted``), then Gaussian actions of std ``noise``."""
     generator = torch.Generator().manual_seed(seed)
-    contacts, rows, candidates = [], [], []
     script = PickAndLift().actions(env) if scripted else []
-    for step in range(steps):
+
+    def actions(obs: TensorDict, step: int) -> torch.Tensor:
         if step < len(script):
-            action = script[step]
-        else:
-            action = torch.randn(env.num_envs, env.num_actions, generator=generator) * noise
-        env.step(action.to(env.device))
-        c, r, k = per_world_counts(env)
-        contacts.append(c)
-        rows.append(r)
-        candidates.append(k)
+            return script[step]
+        return torch.randn(env.num_envs, env.num_actions, generator=generator) * noise
+
+    return actions
+
+
+def drive(
+    env: Env, steps: int, actions: ActionSource
+) -> tuple[list[np.ndarray], list[np.ndarray], list[float]]:
+    contacts, rows, candidates = [], [], []
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for step in range(steps):
+            obs = env.step(actions(obs, step).to(env.device))[0]
+            c, r, k = per_world_counts(env)
+            contacts.append(c)
+            rows.append(r)
+            candidates.append(k)
     return contacts, rows, candidates
+
+
+def generous(cfg: EnvConfig) -> None:
+    cfg.sim.nconmax, cfg.sim.njmax = 256, 1024
+    cfg.episode_length_s = max(cfg.episode_length_s, 20.0)  # room for the scripted grasp
+
+
+def drive_policy(checkpoint: str, num_envs: int, steps: int, device: str) -> dict[str, object]:
+    """Rows and contacts a trained policy's worlds need, with generous buffers; and how often its rows
+    pass the task's ``njmax``, i.e. how often its training (at that size) dropped rows."""
+    policy = load_policy(checkpoint, num_envs=num_envs, device=device, configure=generous)
+    env = policy.env
+    contacts, rows, _ = drive(env, steps, lambda obs, step: policy.act(obs, deterministic=False))
+    r = np.stack(rows)
+    njmax = tasks.get(policy.task).env_config().sim.njmax
+    return {
+        "checkpoint": checkpoint,
+        "task": policy.task,
+        "algo": policy.algo,
+        "iteration": policy.iteration,
+        "num_envs": num_envs,
+        "steps": steps,
+        "max_contacts_per_world": int(np.stack(contacts).max()),
+        "mean_contacts_per_world": float(np.stack(contacts).mean()),
+        "max_rows_per_world": int(r.max()),
+        "p99_rows_per_world": float(np.percentile(r, 99)),
+        "p99_9_rows_per_world": float(np.percentile(r, 99.9)),
+        "mean_rows_per_world": float(r.mean()),
+        "configured_njmax": njmax,
+        "world_steps_over_configured_njmax": float((r > njmax).mean()),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,17 +113,21 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--noise", type=float, default=1.0, help="std of the random actions")
     p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--checkpoint",
+        nargs="+",
+        help="drive with these trained policies (run folders, model_*.pt) instead",
+    )
     args = p.parse_args(argv)
+    if args.checkpoint:
+        reports = [drive_policy(c, args.num_envs, args.steps, args.device) for c in args.checkpoint]
+        print(json.dumps(reports, indent=2))
+        return 0
     spec = tasks.get(args.task)
     configured = spec.env_config().sim
-
-    def generous(cfg: EnvConfig) -> None:
-        cfg.sim.nconmax, cfg.sim.njmax = 256, 1024
-        cfg.episode_length_s = max(cfg.episode_length_s, 20.0)  # room for the scripted grasp
-
     env = tasks.make_env(args.task, args.num_envs, device=args.device, seed=0, configure=generous)
     scripted = args.task == "lift"
-    contacts, rows, candidates = drive(env, args.steps, args.noise, scripted, seed=0)
+    contacts, rows, candidates = drive(env, args.steps, random_actions(env, args.noise, scripted, seed=0))
     overflows = env.report_overflows()
     c, r = np.stack(contacts), np.stack(rows)
     report = {
@@ -99,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=0,
         configure=lambda cfg: setattr(cfg, "episode_length_s", max(cfg.episode_length_s, 12.0)),
     )
-    drive(env, args.steps, args.noise, scripted, seed=0)
+    drive(env, args.steps, random_actions(env, args.noise, scripted, seed=0))
     report["overflows_at_configured_sizes"] = env.report_overflows()
     print(json.dumps(report, indent=2))
     return 0
