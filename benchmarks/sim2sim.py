@@ -3,7 +3,7 @@
     python benchmarks/sim2sim.py --out results/sim2sim             # every task, PPO and ASAP, 0/10/20 ms
     python benchmarks/sim2sim.py --tasks reach --episodes 3 --out runs/sim2sim_try
 
-For each released run of each task (``results/<task>/<algo>_s42``; reach: ``results/reach_cpu``):
+For each released run of each task (``results/<task>/<algo>_s42``):
 exports it (``play.py --export``) under ``--export-root`` unless a fresh export is there, then runs
 ``--episodes`` episodes of ``play.py --sim2sim`` at every latency: the exported ONNX policy's mean action
 on C MuJoCo, the task's observation noise on, episode k of every run and latency starting from the same
@@ -44,9 +44,11 @@ import warp as wp  # noqa: E402
 import play  # noqa: E402
 import tasks  # noqa: E402
 from asap_robotics import cli  # noqa: E402
+from asap_robotics.compare import label  # noqa: E402
 from asap_robotics.evaluate import file_sha256  # noqa: E402
 from asap_robotics.files import read_json, write_json  # noqa: E402
 from asap_robotics.metrics import smoothness  # noqa: E402
+from asap_robotics.rl.config import ALGORITHMS  # noqa: E402
 from asap_robotics.rl.runner import latest_checkpoint  # noqa: E402
 from asap_robotics.run_folder import read_config  # noqa: E402
 from asap_robotics.sim2sim.deploy import build_model  # noqa: E402
@@ -61,27 +63,24 @@ from asap_robotics.sim2sim.loop import (  # noqa: E402
 from asap_robotics.sim2sim.mirror import mirror_world  # noqa: E402
 from asap_robotics.sim2sim.spec import SPEC_NAME  # noqa: E402
 
-RELEASES = {"reach": "results/reach_cpu", "lift": "results/lift", "repose": "results/repose"}
-"""Where a task's released runs live, where it is not ``results/<task>``."""
 VIDEO_STEPS = {"reach": 150, "lift": 250, "repose": 150, "anymal_rough": 150}
 """3-5 s of each task's control steps."""
 VIDEO_QUALITY = "4"
 """H.264 at a constant rate factor of 30: clips of tens of kB, enough to check the motion by eye."""
-METHOD_ORDER = ("ppo", "asap", "caps", "l2c2", "gradcaps")
 ENGINE_WARMUP_STEPS, ENGINE_HORIZON = 50, 25
 CLOSED_LOOP_STARTS = 5
 
 
 def released_runs(task: str) -> dict[str, str]:
     """algo -> the released run folder of seed 42 (every algo released for the task)."""
-    folder = os.path.join(ROOT, RELEASES.get(task, f"results/{task}"))
+    folder = os.path.join(ROOT, "results", task)
     runs = {}
     for run in sorted(glob.glob(os.path.join(folder, "*_s42"))):
         if glob.glob(os.path.join(run, "model_*.pt")):
             runs[read_config(run, "sim2sim")["algo"]] = run
     if not runs:
         raise FileNotFoundError(f"no released run of {task} (a *_s42 folder with a checkpoint) in {folder}")
-    return dict(sorted(runs.items(), key=lambda item: METHOD_ORDER.index(item[0])))
+    return dict(sorted(runs.items(), key=lambda item: ALGORITHMS.index(item[0])))
 
 
 def ensure_export(run: str, folder: str) -> None:
@@ -104,7 +103,7 @@ def columns(episodes: list[dict[str, Any]]) -> dict[str, list[Any]]:
 
 def warp_reference(task: str, algo: str) -> dict[str, Any] | None:
     """re and sm of the seed-42 run with mean actions in its training env (MuJoCo-Warp), from compare.json."""
-    path = os.path.join(ROOT, RELEASES.get(task, f"results/{task}"), "compare.json")
+    path = os.path.join(ROOT, "results", task, "compare.json")
     if not os.path.isfile(path):
         return None
     report = read_json(path)
@@ -279,7 +278,7 @@ def task_table(block: dict[str, Any]) -> list[str]:
         reference = f"{warp['re']['mean']:.3f} / {warp['sm']['mean']:.3f}" if warp else "—"
         for k, (latency, cell) in enumerate(run["latencies"].items()):
             s, n = cell["summary"], cell["num_episodes"]
-            cells = [algo.upper(), latency, *(fmt(s[key], digits) for key, _, digits in COLUMNS)]
+            cells = [label(algo), latency, *(fmt(s[key], digits) for key, _, digits in COLUMNS)]
             cells += [f"{round(s['terminated_share']['mean'] * n)}/{n}", *(fmt(s[key], 3) for key in extra)]
             lines.append("| " + " | ".join([*cells, reference if k == 0 else ""]) + " |")
     return lines
@@ -329,15 +328,33 @@ def markdown(result: dict[str, Any]) -> str:
     lines = [
         "# Sim-to-sim: the released policies on C MuJoCo",
         "",
-        f"`{result['command']}`. " + PROTOCOL.format(episodes=result["episodes"], cutoff=result["cutoff_hz"]),
+        PROTOCOL.format(episodes=result["episodes"], cutoff=result["cutoff_hz"]),
         "",
     ]
     for task, block in result["tasks"].items():
-        lines += [f"## {task}", "", *task_table(block), ""]
+        lines += [f"## {task}", "", f"`{block['command']}`, {block['date']}.", "", *task_table(block), ""]
         if "ppo" in block["runs"] and "asap" in block["runs"]:
             lines += ["PPO → ASAP, per latency:", "", *change_table(block["runs"]), ""]
         lines += [engine_sentence(block["engine_difference"]), ""]
     return "\n".join(lines)
+
+
+def kept_tasks(path: str, args: Any) -> dict[str, Any]:
+    """The tasks of an earlier ``sim2sim.json`` at ``path`` that this call does not run again, if it ran
+    with the same episodes, latencies, cutoff and seed (a rerun of one task keeps the others' rows)."""
+    if not os.path.isfile(path):
+        return {}
+    earlier = read_json(path)
+    same = {"episodes": args.episodes, "latencies_ms": args.latencies, "cutoff_hz": args.cutoff_hz}
+    if any(earlier.get(key) != value for key, value in same.items()) or earlier.get("seed") != args.seed:
+        print(f"{path} ran with other settings; its tasks are not kept", flush=True)
+        return {}
+    legacy = {key: earlier[key] for key in ("command", "date", "machine") if key in earlier}
+    return {
+        task: {**legacy, **block}  # files from before the per-task command name it once for all tasks
+        for task, block in earlier.get("tasks", {}).items()
+        if task not in args.tasks
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -369,18 +386,20 @@ def main(argv: list[str] | None = None) -> int:
     cli.check_positive("--episodes", args.episodes)
     command = "python benchmarks/sim2sim.py " + " ".join(argv if argv is not None else sys.argv[1:])
     result: dict[str, Any] = {
-        "command": command,
-        "date": datetime.date.today().isoformat(),
-        "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores; MuJoCo {mujoco.__version__}",
         "episodes": args.episodes,
         "latencies_ms": args.latencies,
         "cutoff_hz": args.cutoff_hz,
         "seed": args.seed,
         "observation_noise": True,
-        "tasks": {},
+        "tasks": kept_tasks(os.path.join(args.out, "sim2sim.json"), args),
     }
     for task in args.tasks:
-        block: dict[str, Any] = {"runs": {}}
+        block: dict[str, Any] = {
+            "command": command,
+            "date": datetime.date.today().isoformat(),
+            "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores; MuJoCo {mujoco.__version__}",
+            "runs": {},
+        }
         for algo, run in released_runs(task).items():
             folder = os.path.join(args.export_root, task, algo)
             ensure_export(run, folder)
@@ -405,6 +424,7 @@ def main(argv: list[str] | None = None) -> int:
         engine_policy = os.path.join(args.export_root, task, "asap" if "asap" in block["runs"] else algo)
         block["engine_difference"] = engine_difference(task, os.path.join(engine_policy, "policy.onnx"))
         result["tasks"][task] = block
+        result["tasks"] = {name: result["tasks"][name] for name in tasks.TASKS if name in result["tasks"]}
         write_json(os.path.join(args.out, "sim2sim.json"), result)
         if args.videos:
             video = os.path.join(args.out, "videos", f"{task}.mp4")

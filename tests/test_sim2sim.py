@@ -9,6 +9,7 @@ import os
 # Before mujoco is imported anywhere: mujoco picks its default GL backend at import.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import argparse
 import importlib.util
 import itertools
 import json
@@ -350,6 +351,30 @@ def test_the_comparison_refuses_bad_values_in_one_line(argv: list[str], message:
     with pytest.raises(ValueError, match=message):
         benchmark.main([*argv, "--out", str(tmp_path)])
     assert not list(tmp_path.iterdir())
+
+
+def test_a_rerun_of_one_task_keeps_the_other_tasks_of_the_same_settings(tmp_path: Path) -> None:
+    spec = importlib.util.spec_from_file_location("sim2sim_benchmark", ROOT / "benchmarks" / "sim2sim.py")
+    assert spec is not None and spec.loader is not None
+    benchmark = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(benchmark)
+    earlier = {
+        "command": "python benchmarks/sim2sim.py --out x",
+        "date": "2026-12-01",
+        "episodes": 10,
+        "latencies_ms": [0.0, 10.0],
+        "cutoff_hz": 5.0,
+        "seed": 0,
+        "tasks": {"reach": {"runs": {"ppo": 1}}, "lift": {"runs": {"asap": 2}}},
+    }
+    path = tmp_path / "sim2sim.json"
+    path.write_text(json.dumps(earlier))
+    args = argparse.Namespace(tasks=["reach"], episodes=10, latencies=[0.0, 10.0], cutoff_hz=5.0, seed=0)
+    kept = benchmark.kept_tasks(str(path), args)
+    assert list(kept) == ["lift"]
+    assert kept["lift"] == {"command": earlier["command"], "date": "2026-12-01", "runs": {"asap": 2}}
+    args.episodes = 3  # other settings: nothing is kept, the rows would not compare
+    assert benchmark.kept_tasks(str(path), args) == {}
 
 
 def test_latency_without_sim2sim_is_refused() -> None:
