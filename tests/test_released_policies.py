@@ -22,7 +22,7 @@ RELEASED = sorted(
 
 def test_the_main_tasks_have_released_policies() -> None:
     released_tasks = {path.split(os.sep)[1] for path in RELEASED}
-    assert {"lift", "repose", "anymal_rough", "reach_cpu"} <= released_tasks, RELEASED
+    assert {"reach", "lift", "repose", "anymal_rough"} <= released_tasks, RELEASED
 
 
 @pytest.mark.parametrize("run", RELEASED)
