@@ -336,6 +336,8 @@ def evaluate(
         raise ValueError(f"--episodes must be at least 1, got {num_episodes}")
     episodes = rollout(policy, deterministic=deterministic, num_episodes=num_episodes, on_state=on_state)
     env = policy.env
+    # Physics that dropped contacts or constraint rows is not the task's: the report says how often.
+    overflows = env.report_overflows()
     report = {
         "version": REPORT_VERSION,
         "checkpoint": portable_path(policy.checkpoint),
@@ -361,6 +363,7 @@ def evaluate(
         "std": "population (ddof 0), over episodes",
         # What re measures: the env's initial reward weights (the curriculum's first ones), frozen.
         "reward_weights": dict(env.reward_weights),
+        "buffer_overflows": overflows,  # world-steps per kind over the whole rollout; {} when none
         "episodes": [
             {
                 "world": e.world,

@@ -72,6 +72,7 @@ def test_eval_report_fields_and_ranges(runs: dict[str, Path], tmp_path: Path) ->
     assert report["task"] == "reach" and report["algo"] == "asap"
     assert report["actions"] == "sampled" and report["deterministic"] is False
     assert report["observation_noise"] is True and report["env_config"] == "training"
+    assert report["buffer_overflows"] == {}  # reach has no contacts; its joint limits fit njmax
     assert report["num_episodes"] == 3 and len(report["episodes"]) == 3
     # World 0 gives its first two episodes, world 1 its first: the set is fixed before the rollout.
     assert [(e["index"], e["world"]) for e in report["episodes"]] == [(0, 0), (0, 1), (1, 0)]
