@@ -199,6 +199,9 @@ class SimConfig:
     """Constraint solver iterations per physics step (MuJoCo's default; fewer are faster)."""
     ls_iterations: int = 50
     """Line-search iterations per solver iteration (MuJoCo's default)."""
+    ccd_iterations: int = 35
+    """Most GJK/EPA iterations of a convex collision (MuJoCo's default): heightfield prisms against feet and
+    legs, boxes against cylinders. ``benchmarks/ccd_fidelity.py`` measures what fewer change."""
     native_ccd: bool = True
     """MuJoCo's native convex collision (``False`` sets ``mjDSBL_NATIVECCD``: MuJoCo-Warp then collides
     box pairs with its dedicated box-box routine, up to 8 contacts, instead of the general convex path)."""
@@ -213,6 +216,7 @@ class SimConfig:
         model.opt.impratio = self.impratio
         model.opt.iterations = self.iterations
         model.opt.ls_iterations = self.ls_iterations
+        model.opt.ccd_iterations = self.ccd_iterations
         native_ccd_off = int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
         if self.native_ccd:
             model.opt.disableflags &= ~native_ccd_off

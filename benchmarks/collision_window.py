@@ -2,6 +2,7 @@
 
     python benchmarks/collision_window.py --num-envs 4096 8192 16384 --out results/collision_window_h100.json
     python benchmarks/collision_window.py --num-envs 64 --train-iterations 0     # the CPU (Warp CPU device)
+    python benchmarks/collision_window.py --paths on --ccd-iterations 35 20 10  # fewer GJK/EPA iterations
 
 Per world count and path, in one process on one device: the colliding geom pairs per world, raw physics
 (``decimation`` bare ``mjw.step`` calls recorded as one graph; at rest, and from the env's own states), the
@@ -14,11 +15,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from typing import Any
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -34,18 +37,29 @@ from asap_robotics.sim import resolve_device  # noqa: E402
 TASK = "anymal_rough"
 
 
-def whole_terrain(cfg: EnvConfig) -> None:
-    assert cfg.terrain is not None
-    cfg.terrain = dataclasses.replace(cfg.terrain, collision_window=None)
+def variant(window: bool, ccd_iterations: int | None) -> Callable[[EnvConfig], None]:
+    """The task's config with the window off (``window`` false) and another ccd iteration count."""
+
+    def configure(cfg: EnvConfig) -> None:
+        assert cfg.terrain is not None
+        if not window:
+            cfg.terrain = dataclasses.replace(cfg.terrain, collision_window=None)
+        if ccd_iterations is not None:
+            cfg.sim.ccd_iterations = ccd_iterations
+
+    return configure
 
 
-def measure(num_envs: int, window: bool, device: str, repeats: int, train_iterations: int) -> dict[str, Any]:
+def measure(
+    num_envs: int, window: bool, device: str, repeats: int, train_iterations: int, ccd_iterations: int | None
+) -> dict[str, Any]:
     start = time.time()
-    env = tasks.make_env(TASK, num_envs, device=device, seed=0, configure=None if window else whole_terrain)
+    env = tasks.make_env(TASK, num_envs, device=device, seed=0, configure=variant(window, ccd_iterations))
     row: dict[str, Any] = {
         "task": TASK,
         "num_envs": num_envs,
         "collision_window": window,
+        "ccd_iterations": int(env.sim.mj_model.opt.ccd_iterations),
         "pairs_per_world": int(env.sim.wp_model.nxn_geom_pair_filtered.shape[0]),
         "build_s": round(time.time() - start, 1),
     }
@@ -72,14 +86,16 @@ def rate(value: float) -> str:
 def table(rows: list[dict[str, Any]]) -> str:
     """One line per world count and path; throughputs in env steps/s."""
     columns = (
-        "worlds | window | pairs/world | raw at rest | raw (env states) | env step | env/raw | ASAP training"
+        "worlds | window | ccd it. | pairs/world | raw at rest | raw (env states) | env step | env/raw "
+        "| ASAP training"
     )
-    lines = [f"| {columns} |", "|---:|---|---:|---:|---:|---:|---:|---:|"]
+    lines = [f"| {columns} |", "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     for row in rows:
         train = row.get("train_asap", {}).get("env_steps_per_s")
         cells = [
             str(row["num_envs"]),
             "on" if row["collision_window"] else "off",
+            str(row.get("ccd_iterations", 35)),  # rows from before the column ran at MuJoCo's 35
             str(row["pairs_per_world"]),
             rate(row["raw_at_rest_env_steps_per_s"]),
             rate(row["raw_env_steps_per_s"]),
@@ -98,13 +114,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=50, help="timed calls per measurement (default 50)")
     p.add_argument("--train-iterations", type=int, default=10, help="timed training iterations; 0 skips")
     p.add_argument("--paths", nargs="+", choices=["on", "off"], default=["on", "off"], help="window on/off")
+    p.add_argument(
+        "--ccd-iterations",
+        type=int,
+        nargs="+",
+        default=[None],
+        help="convex-collision iteration counts to time (default: the task's)",
+    )
     p.add_argument("--out", help="JSON file to write")
     args = p.parse_args(argv)
+    for count in args.ccd_iterations:
+        if count is not None and count < 1:
+            p.error(f"--ccd-iterations must be at least 1, got {count}")
     device = resolve_device(args.device)
     rows: list[dict[str, Any]] = []
     for num_envs in args.num_envs:
-        for path in args.paths:
-            rows.append(measure(num_envs, path == "on", device, args.repeats, args.train_iterations))
+        for path, count in itertools.product(args.paths, args.ccd_iterations):
+            rows.append(measure(num_envs, path == "on", device, args.repeats, args.train_iterations, count))
             print(json.dumps(rows[-1]), flush=True)
             if args.out:
                 write_json(

@@ -6,6 +6,7 @@ prints put them in /tmp/site), one call runs one profile:
 
     python benchmarks/device_session.py check                 # the card, the stack, a 64-world step per task
     python benchmarks/device_session.py window --budget-s 560  # ANYmal's collision window on and off
+    python benchmarks/device_session.py ccd --budget-s 560     # ANYmal's physics at fewer GJK/EPA iterations
     python benchmarks/device_session.py chunk --budget-s 560   # the next todo chunk of results/campaign.json
     python benchmarks/device_session.py training --budget-s 560  # training throughput and update layouts
 
@@ -72,6 +73,15 @@ PROFILES: dict[str, tuple[Step, ...]] = {
             "collision_window",
             (PYTHON, "benchmarks/collision_window.py", "--num-envs", "4096", "8192", "16384",
              "--train-iterations", "10", "--repeats", "30", "--out", "{out}/collision_window_gpu.json"),
+            1.0,
+        ),
+    ),
+    "ccd": (
+        Step(
+            "ccd_iterations",
+            (PYTHON, "benchmarks/collision_window.py", "--paths", "on", "--num-envs", "4096",
+             "--ccd-iterations", "35", "20", "10", "--train-iterations", "0", "--repeats", "30",
+             "--out", "{out}/ccd_iterations_gpu.json"),
             1.0,
         ),
     ),

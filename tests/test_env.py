@@ -298,15 +298,21 @@ def test_reach_needs_no_kinematics_pass_after_resets() -> None:
 def test_solver_options_come_from_the_sim_config() -> None:
     def options(cfg: EnvConfig) -> None:
         cfg.sim = dataclasses.replace(
-            cfg.sim, cone="elliptic", impratio=10.0, iterations=7, ls_iterations=9, native_ccd=False
+            cfg.sim,
+            cone="elliptic",
+            impratio=10.0,
+            iterations=7,
+            ls_iterations=9,
+            ccd_iterations=12,
+            native_ccd=False,
         )
 
     env = tasks.make_env("reach", num_envs=1, device="cpu", configure=options)
     opt = env.sim.mj_model.opt
     assert opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and opt.impratio == 10.0
-    assert (opt.iterations, opt.ls_iterations) == (7, 9)
+    assert (opt.iterations, opt.ls_iterations, opt.ccd_iterations) == (7, 9, 12)
     assert opt.disableflags & mujoco.mjtDisableBit.mjDSBL_NATIVECCD
-    assert env.sim.wp_model.opt.iterations == 7
+    assert env.sim.wp_model.opt.iterations == 7 and env.sim.wp_model.opt.ccd_iterations == 12
 
 
 class CountingTerm(Term):
