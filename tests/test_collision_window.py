@@ -6,7 +6,9 @@ tile border, resets onto other tiles, the height scan and the rendered terrain."
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,6 +22,8 @@ from asap_robotics.render import EnvRenderer
 from asap_robotics.sensors import ContactSensor, HeightScan
 from asap_robotics.terrain import CollisionWindowConfig, generate_terrain, rough_terrain_config
 from tasks.anymal_rough import COLLIDING_GEOMS
+
+ROOT = Path(__file__).resolve().parent.parent
 
 NUM_WORLDS = 14
 """Six sub-terrain types at a low and a high level, and two robots that walk across a tile border."""
@@ -233,3 +237,32 @@ def test_the_height_scan_and_the_picture_are_the_whole_terrain(twins: Twins) -> 
         renderer.close()
     assert images[0].std() > 5.0, "the frame shows nothing"
     assert np.array_equal(images[0], images[1])
+
+
+def test_the_ccd_comparison_matches_contacts_by_pair_and_counts_what_differs() -> None:
+    """benchmarks/ccd_fidelity.py's comparison: contacts of a pair are matched by position whatever their
+    order, and pairs lost, gained or with another contact count are counted, not compared."""
+    spec = importlib.util.spec_from_file_location("ccd_fidelity", ROOT / "benchmarks" / "ccd_fidelity.py")
+    assert spec is not None and spec.loader is not None
+    ccd = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ccd)
+    up = [0.0, 0.0, 1.0]
+    reference = {
+        (0, 1, 2): np.array([[0.0, 0.0, 0.0, -0.010, *up], [0.5, 0.0, 0.0, -0.020, *up]]),
+        (0, 3, 4): np.array([[1.0, 1.0, 0.0, -0.001, *up]]),
+        (1, 1, 2): np.array([[2.0, 0.0, 0.0, -0.003, *up]]),
+    }
+    other = {
+        # The same pair's contacts in the other order, one moved by 1 mm and 0.5 mm deeper.
+        (0, 1, 2): np.array([[0.501, 0.0, 0.0, -0.0205, *up], [0.0, 0.0, 0.0, -0.010, *up]]),
+        (1, 1, 2): np.array([[2.0, 0.0, 0.0, -0.003, *up], [2.1, 0.0, 0.0, -0.001, *up]]),
+        (1, 5, 6): np.array([[3.0, 0.0, 0.0, -0.002, *up]]),
+    }
+    found = ccd.differences(reference, other)
+    assert found["pairs"] == 3
+    assert found["pairs_only_at_reference"] == 1 and found["pairs_only_here"] == 1
+    assert found["pairs_with_other_contact_counts"] == 1
+    np.testing.assert_allclose(sorted(found["position"]), [0.0, 0.001], atol=1e-12)
+    np.testing.assert_allclose(sorted(found["depth"]), [0.0, 0.0005], atol=1e-12)
+    summary = ccd.summarize([found], [0.002])
+    assert summary["contacts_compared"] == 2 and summary["contacts_over_1e-4_m_depth_difference"] == 1
