@@ -7,7 +7,7 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
 
     python benchmarks/campaign.py status
         the plan: every chunk, its state and its runs' sum of solo GPU-seconds
-    python benchmarks/campaign.py next --budget-s 540 --out $OUT [--chunk NAME ...] [--mps]
+    python benchmarks/campaign.py next --budget-s 540 --out $OUT [--chunk NAME ...] [--mps] [--kernel-cache D]
         on the GPU machine: train the next todo chunk (or the NAMEs in turn, each for what is left of
         --budget-s), all its runs at once (benchmarks/seeds.py), in --root/NAME (default
         /tmp/campaign/NAME, which back-to-back calls of one lease share; a run goes on from its newest
@@ -25,7 +25,9 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
         results/table4.md`` rebuilds the four-task table, and results/<task>/differences.md wants a look.
 
 A chunk whose runs did not all reach their iterations in a lease stays todo; its archive, carried into the
-next lease as runs/campaign/NAME.tar.gz, lets the runs go on there.
+next lease as runs/campaign/NAME.tar.gz, lets the runs go on there. Each call also writes the kernels its
+runs compiled with --kernel-cache D (kernels.tar.gz: Warp's, Triton's and Inductor's caches); carried as
+runs/campaign/kernels.tar.gz, it spares the next lease the compiling.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tarfile
 import threading
 import time
 from typing import Any
@@ -55,6 +58,15 @@ LEGACY_OVERFLOW_KEY = "Sim/contact_overflows"
 STATES = ("todo", "running", "done", "blocked")
 CARRIED_ARCHIVES = os.path.join(ROOT, "runs", "campaign")
 """Where a lease finds the archive an earlier lease brought back (carry runs/campaign/NAME.tar.gz)."""
+KERNEL_CACHE_DIRS = {
+    "WARP_CACHE_PATH": "warp",
+    "TRITON_CACHE_DIR": "triton",
+    "TORCHINDUCTOR_CACHE_DIR": "inductor",
+}
+"""The environment variable each compiler reads its cache folder from, and that folder in --kernel-cache."""
+KERNELS_ARCHIVE = "kernels.tar.gz"
+"""The cache as a call writes it to --out, and as the next lease carries it (runs/campaign/kernels.tar.gz):
+a bare machine otherwise compiles every model's kernels again, 2-3 of a chunk call's first minutes."""
 
 
 def load_plan(path: str = PLAN) -> dict[str, Any]:
@@ -161,6 +173,31 @@ class GpuSampler(threading.Thread):
         self._halt.set()
 
 
+def use_kernel_cache(root: str, carried: str) -> None:
+    """Point the runs' compilers at ``root`` (their children inherit it); fill it from ``carried``, the
+    archive of an earlier lease, when it is empty (a later call of the same lease has it already)."""
+    fresh = not os.path.isdir(root) or not os.listdir(root)
+    for variable, folder in KERNEL_CACHE_DIRS.items():
+        os.environ[variable] = os.path.join(root, folder)
+        os.makedirs(os.environ[variable], exist_ok=True)
+    if fresh and os.path.isfile(carried):
+        with tarfile.open(carried) as archive:
+            archive.extractall(root, filter="data")
+        print(f"kernel cache: {carried} unpacked into {root}", flush=True)
+
+
+def pack_kernel_cache(root: str, out: str) -> str:
+    """Write the kernel cache to ``out/kernels.tar.gz`` (through a temporary name) and say its size."""
+    path = os.path.join(out, KERNELS_ARCHIVE)
+    with tarfile.open(path + ".tmp", "w:gz") as archive:
+        for folder in KERNEL_CACHE_DIRS.values():
+            if os.path.isdir(os.path.join(root, folder)):
+                archive.add(os.path.join(root, folder), arcname=folder)
+    os.replace(path + ".tmp", path)
+    print(f"kernel cache: wrote {path} ({os.path.getsize(path) / 2**20:.1f} MiB)", flush=True)
+    return path
+
+
 def train_chunks(args: argparse.Namespace) -> int:
     """Train the chunks named (or the next todo one) in turn, each with what is left of the budget.
 
@@ -172,6 +209,8 @@ def train_chunks(args: argparse.Namespace) -> int:
         if chunk["state"] == "blocked":
             raise ValueError(f"chunk {chunk['name']} is blocked: {chunk.get('blocked_by', 'see the plan')}")
     os.makedirs(args.out, exist_ok=True)
+    if args.kernel_cache:
+        use_kernel_cache(args.kernel_cache, os.path.join(CARRIED_ARCHIVES, KERNELS_ARCHIVE))
     mps = start_mps() if args.mps else False
     deadline = time.time() + args.budget_s
     code = 0
@@ -185,6 +224,8 @@ def train_chunks(args: argparse.Namespace) -> int:
     finally:
         if mps:
             stop_mps()
+        if args.kernel_cache:
+            pack_kernel_cache(args.kernel_cache, args.out)
     return code
 
 
@@ -341,6 +382,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     train.add_argument("--out", default=os.environ.get("OUT", "runs/campaign_out"), help="where results go")
     train.add_argument("--mps", action="store_true", help="run the runs under CUDA's multi-process service")
+    train.add_argument(
+        "--kernel-cache",
+        metavar="DIR",
+        help="compile the runs' kernels into DIR (a lease's calls share it, e.g. /tmp/kernel_cache), fill it "
+        f"from runs/campaign/{KERNELS_ARCHIVE} if carried, and write it back to --out",
+    )
     land = sub.add_parser("finish", help="here: land a trained chunk's archive in results/ and mark it done")
     land.add_argument("chunk", help="the chunk's name")
     land.add_argument("--archive", required=True, help="the NAME.tar.gz the 'next' call wrote")

@@ -19,7 +19,8 @@ Every call carries the tracked tree, and all it carries must fit 64 MiB: a wheel
 example-robot-data's three robots (``.device_robots``, 20 MB). ``results/`` (28 MB now, and each finished
 chunk adds its released runs) is therefore left out of the tree for the whole lease (``git rm -r --cached
 results`` and ``/results/`` in ``.git/info/exclude``, undone with ``git reset -- results`` after the lease);
-a chunk call carries ``results/campaign.json``, the only file of it the machine reads, as an ignored path.
+a chunk call carries ``results/campaign.json``, the only file of it the machine reads, as an ignored path,
+and ``runs/campaign/kernels.tar.gz`` when an earlier lease brought its compiled kernels back.
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ PROFILES: dict[str, tuple[Step, ...]] = {
         Step(
             "campaign",
             (PYTHON, "benchmarks/campaign.py", "next", "--budget-s", "{budget}", "--grace-s", "30", "--mps",
-             "--out", "{out}"),
+             "--kernel-cache", "/tmp/kernel_cache", "--out", "{out}"),
             1.0,
         ),
     ),

@@ -124,3 +124,30 @@ def test_a_runs_overflows_are_counted_per_kind_old_runs_as_their_sum(tmp_path: P
     assert campaign.overflow_and_progress(str(tmp_path))["overflowed_world_steps_by_kind"] == {
         "contact_overflows": 8
     }
+
+
+def test_the_kernel_cache_goes_back_and_forth_between_leases(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A call points the compilers at its cache and packs what they wrote; the next lease's call unpacks that
+    into its empty cache, and a later call of the same lease keeps what its cache holds."""
+    for variable in campaign.KERNEL_CACHE_DIRS:
+        # Recorded, so that the test process's own value (or its absence) comes back after the test.
+        monkeypatch.setenv(variable, "unset by the test")
+    first, out = tmp_path / "lease1", tmp_path / "out"
+    out.mkdir()
+    campaign.use_kernel_cache(str(first), str(tmp_path / "nothing_carried.tar.gz"))
+    assert os.environ["WARP_CACHE_PATH"] == str(first / "warp")
+    (first / "warp" / "module.cubin").write_bytes(b"\x7fELF kernels")
+    (first / "inductor" / "graph.py").write_text("compiled")
+    carried = Path(campaign.pack_kernel_cache(str(first), str(out)))
+    assert carried.name == "kernels.tar.gz" and not list(out.glob("*.tmp"))
+
+    second = tmp_path / "lease2"
+    campaign.use_kernel_cache(str(second), str(carried))
+    assert (second / "warp" / "module.cubin").read_bytes() == b"\x7fELF kernels"
+    assert (second / "inductor" / "graph.py").read_text() == "compiled"
+    assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == str(second / "inductor")
+    (second / "warp" / "module.cubin").write_bytes(b"newer")
+    campaign.use_kernel_cache(str(second), str(carried))  # the lease's next call: its cache is not empty
+    assert (second / "warp" / "module.cubin").read_bytes() == b"newer"
