@@ -64,10 +64,10 @@ def collide(env: Env, ccd_iterations: int) -> tuple[Contacts, float]:
         axis=1,
     )
     keys = np.concatenate([data.contact.worldid.numpy()[:count, None], data.contact.geom.numpy()[:count]], 1)
-    contacts: Contacts = {}
+    grouped: dict[tuple[int, int, int], list[np.ndarray]] = {}
     for key, row in zip(map(tuple, keys.tolist()), rows, strict=True):
-        contacts.setdefault(key, []).append(row)  # type: ignore[arg-type]
-    return {key: np.stack(value) for key, value in contacts.items()}, seconds
+        grouped.setdefault(key, []).append(row)
+    return {key: np.stack(value) for key, value in grouped.items()}, seconds
 
 
 def differences(reference: Contacts, other: Contacts) -> dict[str, Any]:
