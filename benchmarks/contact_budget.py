@@ -78,12 +78,26 @@ def generous(cfg: EnvConfig) -> None:
     cfg.episode_length_s = max(cfg.episode_length_s, 20.0)  # room for the scripted grasp
 
 
-def drive_policy(checkpoint: str, num_envs: int, steps: int, device: str) -> dict[str, object]:
+def drive_policy(
+    checkpoint: str, num_envs: int, steps: int, device: str, action_std: float | None = None
+) -> dict[str, object]:
     """Rows and contacts a trained policy's worlds need, with generous buffers; and how often its rows
-    pass the task's ``njmax``, i.e. how often its training (at that size) dropped rows."""
+    pass the task's ``njmax``, i.e. how often its training (at that size) dropped rows.
+
+    ``action_std``: the policy's mean action plus Gaussian noise of this std instead of its own (trained,
+    small) std; at 1.0, rsl-rl's initial std, it stands in for a policy early in training, which already
+    reaches and pushes the object but still explores widely."""
     policy = load_policy(checkpoint, num_envs=num_envs, device=device, configure=generous)
     env = policy.env
-    contacts, rows, _ = drive(env, steps, lambda obs, step: policy.act(obs, deterministic=False))
+    generator = torch.Generator(device=env.device).manual_seed(0)
+
+    def act(obs: TensorDict, step: int) -> torch.Tensor:
+        if action_std is None:
+            return policy.act(obs, deterministic=False)
+        mean = policy.act(obs, deterministic=True)
+        return mean + action_std * torch.randn(mean.shape, generator=generator, device=mean.device)
+
+    contacts, rows, _ = drive(env, steps, act)
     r = np.stack(rows)
     njmax = tasks.get(policy.task).env_config().sim.njmax
     return {
@@ -91,6 +105,7 @@ def drive_policy(checkpoint: str, num_envs: int, steps: int, device: str) -> dic
         "task": policy.task,
         "algo": policy.algo,
         "iteration": policy.iteration,
+        "action_std": action_std if action_std is not None else "the policy's own",
         "num_envs": num_envs,
         "steps": steps,
         "max_contacts_per_world": int(np.stack(contacts).max()),
@@ -118,9 +133,16 @@ def main(argv: list[str] | None = None) -> int:
         nargs="+",
         help="drive with these trained policies (run folders, model_*.pt) instead",
     )
+    p.add_argument(
+        "--action-std",
+        type=float,
+        help="with --checkpoint: the mean action plus noise of this std (1.0: like early training)",
+    )
     args = p.parse_args(argv)
     if args.checkpoint:
-        reports = [drive_policy(c, args.num_envs, args.steps, args.device) for c in args.checkpoint]
+        reports = [
+            drive_policy(c, args.num_envs, args.steps, args.device, args.action_std) for c in args.checkpoint
+        ]
         print(json.dumps(reports, indent=2))
         return 0
     spec = tasks.get(args.task)

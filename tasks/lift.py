@@ -187,10 +187,12 @@ def env_config(play: bool = False, joint_noise: bool = True, randomize: bool = T
         # actions): at most 14 contacts (mean 4.9) and 57 constraint rows in a world. The contact buffer
         # is shared by the worlds, the row buffer is a per-world limit. 16 contacts a world were enough
         # for those, not for trained policies on an H100, whose grasps overflowed 1-1.4 % of world-steps.
-        # njmax 80 is thin too: the campaign's runs dropped rows in 1-1.9 % of their world-steps, mostly
-        # early in training, and the final policies reach 118 rows (contact_budget.py --checkpoint). It
-        # stays 80 until the campaign's lift methods have all trained on the same physics.
-        sim=SimConfig(dt=0.01, decimation=2, nconmax=32, njmax=80, native_ccd=False),
+        # 80 rows were too few as well: the campaign's first lift runs (H100, 4096 worlds) dropped rows in
+        # 1-1.9 % of their world-steps, 3-4 % early in training; the final policies reach 118 rows, 134
+        # with rsl-rl's initial action noise (contact_budget.py --checkpoint [--action-std 1]). 192 holds
+        # four pyramidal rows for each of a world's 32 contacts and the arm's 9 limits, with room for a
+        # world that holds more than its share of the shared contact buffer.
+        sim=SimConfig(dt=0.01, decimation=2, nconmax=32, njmax=192, native_ccd=False),
         episode_length_s=5.0,
         actions={
             "arm": mdp.JointPositionActionConfig(joints=ARM_JOINTS, scale=0.5, use_default_offset=True),
