@@ -778,6 +778,10 @@ def compare(
                     "trained_on": trained_on(sampled.run),
                     "reports": {mode: portable_path(results[mode][i].report_path) for mode in MODES},
                     "summary": {mode: results[mode][i].report["summary"] for mode in MODES},
+                    # World-steps whose physics dropped contacts or rows (None: reports older than the count).
+                    "buffer_overflows": {
+                        mode: results[mode][i].report.get("buffer_overflows") for mode in MODES
+                    },
                 }
                 for i, sampled in enumerate(results["sampled"])
             ],
@@ -787,4 +791,11 @@ def compare(
         },
     )
     log(format_table(rows, task))
+    for mode in MODES:
+        for result in results[mode]:
+            if result.report.get("buffer_overflows"):
+                log(
+                    f"note: {result.run} ({mode}) was evaluated on physics that dropped what did not fit: "
+                    f"{result.report['buffer_overflows']} world-steps"
+                )
     return rows

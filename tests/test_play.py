@@ -180,6 +180,7 @@ def test_compare_writes_the_table_and_figures_and_reuses_reports(
         assert run["reports"]["sampled"].endswith("model_1_sampled.json")
         assert run["reports"]["deterministic"].endswith("model_1_deterministic.json")
         assert run["trained_on"] == "cpu"  # the device train.py recorded, for tables that name the card
+        assert run["buffer_overflows"] == {"sampled": {}, "deterministic": {}}  # counted, none dropped
 
     lines: list[str] = []
     compare(
