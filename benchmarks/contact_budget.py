@@ -98,7 +98,7 @@ def drive_policy(
         return mean + action_std * torch.randn(mean.shape, generator=generator, device=mean.device)
 
     contacts, rows, _ = drive(env, steps, act)
-    r = np.stack(rows)
+    c, r = np.stack(contacts), np.stack(rows)
     njmax = tasks.get(policy.task).env_config().sim.njmax
     return {
         "checkpoint": checkpoint,
@@ -108,8 +108,8 @@ def drive_policy(
         "action_std": action_std if action_std is not None else "the policy's own",
         "num_envs": num_envs,
         "steps": steps,
-        "max_contacts_per_world": int(np.stack(contacts).max()),
-        "mean_contacts_per_world": float(np.stack(contacts).mean()),
+        "max_contacts_per_world": int(c.max()),
+        "mean_contacts_per_world": float(c.mean()),
         "max_rows_per_world": int(r.max()),
         "p99_rows_per_world": float(np.percentile(r, 99)),
         "p99_9_rows_per_world": float(np.percentile(r, 99.9)),
