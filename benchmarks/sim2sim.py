@@ -345,8 +345,13 @@ def kept_tasks(path: str, args: Any) -> dict[str, Any]:
     if not os.path.isfile(path):
         return {}
     earlier = read_json(path)
-    same = {"episodes": args.episodes, "latencies_ms": args.latencies, "cutoff_hz": args.cutoff_hz}
-    if any(earlier.get(key) != value for key, value in same.items()) or earlier.get("seed") != args.seed:
+    same = {
+        "episodes": args.episodes,
+        "latencies_ms": args.latencies,
+        "cutoff_hz": args.cutoff_hz,
+        "seed": args.seed,
+    }
+    if any(earlier.get(key) != value for key, value in same.items()):
         print(f"{path} ran with other settings; its tasks are not kept", flush=True)
         return {}
     legacy = {key: earlier[key] for key in ("command", "date", "machine") if key in earlier}
