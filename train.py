@@ -94,7 +94,7 @@ def algos_taking(name: str) -> list[str]:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", help=f"one of: {', '.join(tasks.TASKS)} (default: {DEFAULT_TASK})")
+    p.add_argument("--task", help=f"one of: {', '.join(tasks.NAMES)} (default: {DEFAULT_TASK})")
     p.add_argument("--algo", help=f"one of: {', '.join(ALGORITHMS)} (default: {DEFAULT_ALGO})")
     p.add_argument("--num-envs", type=int, help="parallel worlds (default: the task's on GPU, 256 on CPU)")
     p.add_argument(
@@ -179,8 +179,8 @@ def check_values(args: argparse.Namespace) -> None:
     for name in SMOOTHNESS_FLAGS:
         if name != "temporal_form":
             cli.check_finite_non_negative(flag(name), getattr(args, name), at_most=MAX_SMOOTHNESS_WEIGHT)
-    if args.task is not None and args.task not in tasks.TASKS:
-        raise ValueError(f"unknown task {args.task!r}; choose one of: {', '.join(tasks.TASKS)}")
+    if args.task is not None:
+        tasks.check(args.task)
     cli.check_folder_path("--run-dir", args.run_dir)
     if not args.resume:  # a resume's algo is the run's, read later
         smoothness_overrides(args, args.algo or DEFAULT_ALGO)

@@ -733,7 +733,7 @@ def sizes_by_task(
 
 def main(argv: list[str] | None = None) -> int:
     p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tasks", nargs="+", default=list(tasks.TASKS), help="registered tasks to measure")
+    p.add_argument("--tasks", nargs="+", default=list(tasks.NAMES), help="registered tasks to measure")
     p.add_argument(
         "--num-envs",
         nargs="+",
@@ -770,7 +770,7 @@ def main(argv: list[str] | None = None) -> int:
     device = resolve_device(args.device)
     on_gpu = device.startswith("cuda")
     for name in args.tasks:
-        tasks.get(name)  # an unknown task fails here with the choices
+        tasks.check(name)
     sizes = sizes_by_task(
         args.num_envs, args.tasks, lambda name: [tasks.get(name).num_envs] if on_gpu else [64, 256]
     )

@@ -119,7 +119,7 @@ def load_policy(
     """
     checkpoint = os.path.abspath(latest_checkpoint(path))
     config = read_run_config(checkpoint)
-    tasks.get(config["task"])  # an unknown task fails here with the choices, before the env is built
+    tasks.check(config["task"])
     env = tasks.make_env(
         config["task"],
         num_envs=num_envs,

@@ -121,7 +121,7 @@ def drive_policy(
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", default="lift", help=f"one of: {', '.join(tasks.TASKS)}")
+    p.add_argument("--task", default="lift", help=f"one of: {', '.join(tasks.NAMES)}")
     p.add_argument("--num-envs", type=int, default=32)
     p.add_argument(
         "--steps", type=int, default=600, help="env steps per phase (random; scripted first for lift)"

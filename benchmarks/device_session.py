@@ -50,7 +50,7 @@ class Step:
 
 SMOKE = (
     "import torch, tasks\n"
-    "for name in tasks.TASKS:\n"
+    "for name in tasks.NAMES:\n"
     "    env = tasks.make_env(name, 64, device='cuda', compile_step=False)\n"
     "    for _ in range(6):\n"
     "        env.step(torch.zeros(64, env.num_actions, device='cuda'))\n"

@@ -170,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     # On the CPU (a smoke test of this script) there are no kernels to count and no step graph.
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    tasks.get(args.task)  # an unknown task fails here with the choices
+    tasks.check(args.task)
     n = args.num_envs
     report: dict[str, Any] = {"device": device_name(device), "task": args.task, "num_envs": n}
 

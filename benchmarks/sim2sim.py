@@ -364,7 +364,7 @@ def kept_tasks(path: str, args: Any) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     p = cli.ArgumentParser(prog="benchmarks/sim2sim.py", description=__doc__.splitlines()[0])
-    p.add_argument("--tasks", nargs="+", default=list(tasks.TASKS), metavar="TASK", help="default: all four")
+    p.add_argument("--tasks", nargs="+", default=list(tasks.NAMES), metavar="TASK", help="default: all four")
     p.add_argument("--latencies", nargs="+", type=float, default=[0.0, 10.0, 20.0], metavar="MS")
     p.add_argument("--episodes", type=int, default=10, help="episodes per run and latency (default 10)")
     p.add_argument("--cutoff-hz", type=float, default=DEFAULT_CUTOFF_HZ, help="of the high-frequency share")
@@ -384,7 +384,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {args.out}/table.md from its sim2sim.json")
         return 0
     for task in args.tasks:
-        tasks.get(task)  # an unknown task fails here, naming the choices
+        tasks.check(task)
+    paper_order = [spec.name for spec in tasks.in_paper_order()]
     for latency in args.latencies:
         if not (math.isfinite(latency) and latency >= 0.0):
             raise ValueError(f"--latencies must be finite numbers ≥ 0 (ms), got {latency}")
@@ -429,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
         engine_policy = os.path.join(args.export_root, task, "asap" if "asap" in block["runs"] else algo)
         block["engine_difference"] = engine_difference(task, os.path.join(engine_policy, "policy.onnx"))
         result["tasks"][task] = block
-        result["tasks"] = {name: result["tasks"][name] for name in tasks.TASKS if name in result["tasks"]}
+        result["tasks"] = {name: result["tasks"][name] for name in paper_order if name in result["tasks"]}
         write_json(os.path.join(args.out, "sim2sim.json"), result)
         if args.videos:
             video = os.path.join(args.out, "videos", f"{task}.mp4")

@@ -52,7 +52,8 @@ def table4(results: str, folders: dict[str, str] | None = None) -> str:
         "| paper PPO re / sm | paper ASAP re / sm | trained on |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
-    for name, spec in tasks.TASKS.items():
+    for spec in tasks.in_paper_order():
+        name = spec.name
         paper = spec.paper_results
         paper_cells = [
             f"{paper[m][0]:.3f} / {paper[m][1]:.3f}" if m in paper else "—" for m in ("ppo", "asap")
@@ -100,7 +101,7 @@ def _cards(task_dir: str, runs: list[dict]) -> str:
 def differences(results: str, folders: dict[str, str] | None = None) -> str:
     """Each compared task's hand-written note on where it differs from the paper, as a markdown list."""
     notes = []
-    for name in tasks.TASKS:
+    for name in (spec.name for spec in tasks.in_paper_order()):
         path = os.path.join((folders or {}).get(name, os.path.join(results, name)), "differences.md")
         if os.path.isfile(path):
             with open(path) as f:
@@ -123,8 +124,8 @@ def main(argv: list[str] | None = None) -> int:
     folders = {}
     for item in args.compare:
         task, _, folder = item.partition("=")
-        if task not in tasks.TASKS or not folder:
-            p.error(f"--compare {item!r}: expected TASK=DIR with TASK one of {', '.join(tasks.TASKS)}")
+        if task not in tasks.NAMES or not folder:
+            p.error(f"--compare {item!r}: expected TASK=DIR with TASK one of {', '.join(tasks.NAMES)}")
         folders[task] = folder
     text = table4(args.results, folders)
     print(text)

@@ -31,7 +31,7 @@ from asap_robotics.sim import resolve_device
 
 def main(argv: list[str] | None = None) -> int:
     p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", default="reach", help=f"one of: {', '.join(tasks.TASKS)}")
+    p.add_argument("--task", default="reach", help=f"one of: {', '.join(tasks.NAMES)}")
     p.add_argument("--num-envs", type=int, default=1024)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     p.add_argument("--repeats", type=int, default=3, help="timed updates per variant (after one untimed)")

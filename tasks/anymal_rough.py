@@ -53,6 +53,7 @@ import mujoco
 
 import robots
 from asap_robotics import mdp
+from asap_robotics.camera import Camera
 from asap_robotics.config import (
     CurriculumTerm,
     EntityConfig,
@@ -68,6 +69,7 @@ from asap_robotics.config import (
 from asap_robotics.rl.config import AgentConfig, PolicyConfig, PPOConfig
 from asap_robotics.scene import add_lights
 from asap_robotics.sensors import ContactSensorConfig, HeightScanConfig, add_contact_sensor
+from asap_robotics.task import ReportColumn, Task, ThroughputReference
 from asap_robotics.terrain import Terrain, TerrainConfig, add_terrain, rough_terrain_config
 
 LEGS = ("LF", "RF", "LH", "RH")
@@ -238,3 +240,27 @@ def agent_config() -> AgentConfig:
         ppo=PPOConfig(entropy_coef=0.005, num_learning_epochs=5, learning_rate=1.0e-3, gamma=0.99),
         smoothness={"asap": {"lambda_s": 0.3, "lambda_p": 0.02, "lambda_t": 0.05}},
     )
+
+
+TASK = Task(
+    "anymal_rough",
+    "Isaac-Velocity-Rough-Anymal-C-v0",
+    4096,
+    env_config,
+    agent_config,
+    camera=Camera(distance=3.0, azimuth=135.0, elevation=-25.0, follow_robot=True),
+    report_columns=(
+        ReportColumn("xy velocity error (m/s)", "vel_xy_error", "base_velocity/error_vel_xy"),
+        ReportColumn("yaw rate error (rad/s)", "vel_yaw_error", "base_velocity/error_vel_yaw"),
+    ),
+    joint_action_dims=tuple(range(12)),
+    action_labels=robots.anymal_c.JOINTS,
+    paper_results={"ppo": (16.69, 3.502), "asap": (16.09, 2.861)},
+    paper_order=3,
+    throughput_references=(
+        ThroughputReference("Isaac Lab G1 rough, rsl-rl", 4096, "RTX 4090", None, 82e3, "published"),
+        ThroughputReference(
+            "mjlab 1.6.0 Go1 rough terrain", 4096, "H100", 82e3, 73e3, "measured here by an earlier session"
+        ),
+    ),
+)

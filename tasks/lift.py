@@ -45,6 +45,7 @@ import mujoco
 
 import robots
 from asap_robotics import mdp
+from asap_robotics.camera import Camera
 from asap_robotics.config import (
     CurriculumTerm,
     EntityConfig,
@@ -59,6 +60,7 @@ from asap_robotics.config import (
 )
 from asap_robotics.rl.config import AgentConfig, PolicyConfig, PPOConfig
 from asap_robotics.scene import add_free_box, add_ground, add_lights
+from asap_robotics.task import ReportColumn, Task
 from robots.franka import ARM_JOINTS
 
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
@@ -262,3 +264,21 @@ def agent_config() -> AgentConfig:
         ppo=PPOConfig(entropy_coef=0.006, num_learning_epochs=5, learning_rate=1.0e-4, gamma=0.98),
         smoothness={"asap": {"lambda_s": 0.3, "lambda_p": 0.02, "lambda_t": 0.05}},
     )
+
+
+TASK = Task(
+    "lift",
+    "Isaac-Lift-Cube-Franka-v0",
+    4096,
+    env_config,
+    agent_config,
+    # The table from the front right: the cube's start area (x 0.4-0.6, y ±0.25) and the targets above.
+    camera=Camera(lookat=(0.45, 0.0, 0.2), distance=1.6, azimuth=140.0, elevation=-22.0),
+    report_columns=(
+        ReportColumn("cube–goal error (cm)", "goal_error_cm", "object_pose/position_error", 100.0),
+    ),
+    joint_action_dims=tuple(range(7)),
+    action_labels=(*ARM_JOINTS, "gripper"),
+    paper_results={"ppo": (136.1, 2.315), "asap": (134.0, 0.926)},
+    paper_order=1,
+)

@@ -22,6 +22,7 @@ import mujoco
 
 import robots
 from asap_robotics import mdp
+from asap_robotics.camera import Camera
 from asap_robotics.config import (
     CurriculumTerm,
     EntityConfig,
@@ -36,6 +37,7 @@ from asap_robotics.config import (
 )
 from asap_robotics.rl.config import AgentConfig, PolicyConfig, PPOConfig
 from asap_robotics.scene import add_ground, add_lights
+from asap_robotics.task import ReportColumn, Task
 from robots.franka import ARM_JOINTS
 
 
@@ -129,3 +131,20 @@ def agent_config() -> AgentConfig:
         ppo=PPOConfig(entropy_coef=0.001, num_learning_epochs=8, learning_rate=1.0e-3, gamma=0.99),
         smoothness={"asap": {"lambda_s": 1.0, "lambda_p": 0.02, "lambda_t": 0.1}},
     )
+
+
+TASK = Task(
+    "reach",
+    "Isaac-Reach-Franka-v0",
+    4096,
+    env_config,
+    agent_config,
+    # The arm from the front right, framing its base and the whole command box (x 0.35-0.65, y ±0.2,
+    # z 0.15-0.5 m in the base frame).
+    camera=Camera(lookat=(0.35, 0.0, 0.4), distance=1.5, azimuth=120.0, elevation=-20.0),
+    report_columns=(ReportColumn("ee error (cm)", "ee_error_cm", "ee_pose/position_error", 100.0),),
+    joint_action_dims=tuple(range(7)),
+    action_labels=ARM_JOINTS,
+    paper_results={"ppo": (0.380, 0.959), "asap": (0.525, 0.658)},
+    paper_order=0,
+)

@@ -46,6 +46,7 @@ import mujoco
 
 import robots
 from asap_robotics import mdp
+from asap_robotics.camera import Camera
 from asap_robotics.config import (
     EntityConfig,
     EnvConfig,
@@ -59,6 +60,7 @@ from asap_robotics.config import (
 )
 from asap_robotics.rl.config import AgentConfig, PolicyConfig, PPOConfig
 from asap_robotics.scene import add_free_box, add_ground, add_lights
+from asap_robotics.task import ReportColumn, Task, ThroughputReference
 from robots import allegro
 
 HAND_POS = (0.0, 0.0, 0.5)
@@ -191,3 +193,27 @@ def agent_config() -> AgentConfig:
         ppo=PPOConfig(entropy_coef=0.002, num_learning_epochs=5, learning_rate=1.0e-3, gamma=0.998),
         smoothness={"asap": {"lambda_s": 0.1, "lambda_p": 0.02, "lambda_t": 0.01}},
     )
+
+
+TASK = Task(
+    "repose",
+    "Isaac-Repose-Cube-Allegro-v0",
+    8192,
+    env_config,
+    agent_config,
+    # The palm from the side, with the goal marker beside the hand (at -x).
+    camera=Camera(lookat=(-0.08, 0.02, 0.53), distance=0.75, azimuth=200.0, elevation=-35.0),
+    report_columns=(
+        ReportColumn("orientation error (rad)", "orientation_error", "object_pose/orientation_error"),
+        ReportColumn("goals reached", "consecutive_success", "object_pose/consecutive_success"),
+    ),
+    joint_action_dims=tuple(range(16)),
+    action_labels=tuple(f"{name} ({joint})" for joint, name in allegro.ISAAC_LAB_NAMES.items()),
+    paper_results={"ppo": (31.90, 2.658), "asap": (32.82, 2.363)},
+    paper_order=2,
+    throughput_references=(
+        ThroughputReference(
+            "Isaac Lab Shadow-hand repose, rsl-rl", 8192, "RTX 4090", None, 170e3, "published"
+        ),
+    ),
+)

@@ -127,3 +127,23 @@ def test_a_task_whose_smoothness_settings_name_an_unknown_algo_fails_when_its_co
     typo = dataclasses.replace(agent, smoothness={**agent.smoothness, "assap": {"lambda_s": 1.0}})
     with pytest.raises(ValueError, match="smoothness settings for unknown algo 'assap'; choose one of: ppo"):
         train_cfg(typo, "asap")
+
+
+def test_every_file_under_tasks_registers_the_task_of_its_name() -> None:
+    files = sorted(
+        name.removesuffix(".py")
+        for name in os.listdir(os.path.join(ROOT, "tasks"))
+        if name.endswith(".py") and not name.startswith("_")
+    )
+    assert tasks.NAMES == tuple(files)
+    for name in files:
+        task = tasks.get(name)
+        assert task.name == name
+        cfg = task.env_config(play=True)
+        assert cfg.actions and cfg.rewards, name
+        assert task.agent_config().max_iterations > 0, name
+    assert [task.paper_order for task in tasks.in_paper_order()] == [0, 1, 2, 3]
+    with pytest.raises(
+        ValueError, match=r"^unknown task 'juggle'; choose one of: anymal_rough, lift, reach, repose$"
+    ):
+        tasks.get("juggle")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import os
 import statistics
@@ -36,7 +37,7 @@ def run_result(method: str, seed: int | None, episodes: list[tuple[float, float]
 def bare_task(monkeypatch: pytest.MonkeyPatch) -> str:
     """reach's registry entry without extra table columns and without the paper's numbers."""
     bare = dataclasses.replace(tasks.get("reach"), report_columns=(), paper_results={})
-    monkeypatch.setitem(tasks.TASKS, "reach", bare)
+    monkeypatch.setattr(importlib.import_module("tasks.reach"), "TASK", bare)
     return "reach"
 
 

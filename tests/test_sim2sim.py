@@ -39,7 +39,7 @@ from asap_robotics.sim2sim.spec import deploy_spec
 from asap_robotics.sim2sim.tasks import AnymalRough, deploy_class
 from robots import anymal_c
 
-TASKS = tuple(tasks.TASKS)
+TASKS = tasks.NAMES
 """Every registered task: one without a sim-to-sim deployment fails here, naming what is missing."""
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "deploy_mujoco.py"

@@ -306,7 +306,7 @@ def open_exported(
             f"python play.py {checkpoint} --export --export-dir {folder}"
         )
     spec = read_json(spec_path)
-    tasks.get(spec.get("task", "?"))  # an unknown task fails here, naming the choices
+    tasks.check(spec.get("task", "?"))
     if spec["task"] != task:
         raise ValueError(f"{spec_path} is a {spec['task']} policy; the run {checkpoint} trained {task}")
     exported_from = spec.get("source", {}).get("sha256")
