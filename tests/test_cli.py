@@ -135,7 +135,7 @@ def test_every_file_under_tasks_registers_the_task_of_its_name() -> None:
         for name in os.listdir(os.path.join(ROOT, "tasks"))
         if name.endswith(".py") and not name.startswith("_")
     )
-    assert tasks.NAMES == tuple(files)
+    assert tuple(files) == tasks.NAMES
     for name in files:
         task = tasks.get(name)
         assert task.name == name

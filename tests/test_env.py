@@ -194,7 +194,9 @@ def test_reach_play_config_is_its_train_config() -> None:
 
 
 def test_bad_names_give_one_line_errors() -> None:
-    with pytest.raises(ValueError, match=r"unknown task 'nope'; choose one of: reach") as info:
+    with pytest.raises(
+        ValueError, match=r"^unknown task 'nope'; choose one of: anymal_rough, lift, reach, repose$"
+    ) as info:
         tasks.make_env("nope", num_envs=1, device="cpu")
     assert "\n" not in str(info.value)
     if not torch.cuda.is_available():

@@ -328,7 +328,7 @@ def test_bad_input_exits_2_with_one_line(runs: dict[str, Path], tmp_path: Path) 
     cases = {
         str(tmp_path / "missing"): "does not exist",
         str(no_config): "has no config.json",
-        str(unknown_task): "unknown task 'juggle'; choose one of: reach",
+        str(unknown_task): "unknown task 'juggle'; choose one of: anymal_rough, lift, reach, repose",
         str(ROOT / "README.md"): "README.md is not a run folder or a checkpoint",
     }
     for path, expected in cases.items():

@@ -338,7 +338,7 @@ def test_sim2sim_refuses_bad_values_in_one_line(reach_export: Path, extra: list[
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--tasks", "walk"], r"unknown task 'walk'; choose one of: reach, lift, repose, anymal_rough"),
+        (["--tasks", "walk"], r"unknown task 'walk'; choose one of: anymal_rough, lift, reach, repose"),
         (["--latencies", "0", "-3"], r"--latencies must be finite numbers ≥ 0 \(ms\), got -3.0"),
         (["--episodes", "0"], r"--episodes must be at least 1, got 0"),
     ],
@@ -404,7 +404,7 @@ def test_a_run_without_export_says_how_to_export_it(tmp_path: Path) -> None:
 def test_an_export_of_another_task_or_checkpoint_is_refused(reach_export: Path, tmp_path: Path) -> None:
     walk = edited_export(reach_export, tmp_path / "walk", task="walk")
     with pytest.raises(
-        ValueError, match=r"unknown task 'walk'; choose one of: reach, lift, repose, anymal_rough"
+        ValueError, match=r"unknown task 'walk'; choose one of: anymal_rough, lift, reach, repose"
     ):
         play.main([str(RELEASED_REACH), "--sim2sim", "--export-dir", str(walk)])
     lift_run = ROOT / "results" / "lift" / "asap_s42"

@@ -156,7 +156,7 @@ def test_sigint_finishes_the_iteration_and_saves(tmp_path) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--task", "nope"], "error: unknown task 'nope'; choose one of: reach"),
+        (["--task", "nope"], "error: unknown task 'nope'; choose one of: anymal_rough, lift, reach, repose"),
         (["--algo", "sac"], "error: unknown algo 'sac'; choose one of: ppo, asap, caps, l2c2, gradcaps"),
         (["--resume", "/nonexistent/model_9.pt"], "error: checkpoint /nonexistent/model_9.pt does not exist"),
         (["--device", "cuda:3"], "error: device 'cuda:3' is not available here; choose one of: auto, cpu"),
@@ -210,7 +210,7 @@ def test_bad_input_gives_one_line(tmp_path, args: list[str], message: str) -> No
             "mini_batch_layout 'trajectories' needs at least one env per mini-batch: 2 envs, 4 mini-batches",
         ),
         (["--mini-batch-layout", "episodes"], "argument --mini-batch-layout: invalid choice: 'episodes'"),
-        (["--task", ""], "unknown task ''; choose one of: reach"),
+        (["--task", ""], "unknown task ''; choose one of: anymal_rough, lift, reach, repose"),
         (["--algo", "asap", "--lambda-s", "1e30"], "--lambda-s 1e+30 is above 1000, where it would drown"),
     ],
 )
