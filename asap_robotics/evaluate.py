@@ -119,8 +119,7 @@ def load_policy(
     """
     checkpoint = os.path.abspath(latest_checkpoint(path))
     config = read_run_config(checkpoint)
-    tasks.check(config["task"])
-    env = tasks.make_env(
+    env = tasks.make_env(  # an unknown task is refused here, naming the choices
         config["task"],
         num_envs=num_envs,
         device=device,
