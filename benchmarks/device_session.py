@@ -9,6 +9,7 @@ prints put them in /tmp/site), one call runs one profile:
     python benchmarks/device_session.py ccd --budget-s 560     # ANYmal's physics at fewer GJK/EPA iterations
     python benchmarks/device_session.py chunk --budget-s 560   # the next todo chunk of results/campaign.json
     python benchmarks/device_session.py training --budget-s 560  # training throughput and update layouts
+    python benchmarks/device_session.py gpu-tests              # the suite's CUDA-graph tests (-m gpu)
 
 Each step of a profile gets its share of what is left of the budget (a step that ends early leaves the
 rest to the next), runs with /tmp/site and the checkout on its Python path (and example-robot-data from
@@ -106,6 +107,16 @@ PROFILES: dict[str, tuple[Step, ...]] = {
             "update_layouts",
             (PYTHON, "benchmarks/update_layouts.py", "--task", "reach", "--num-envs", "4096", "--device",
              "cuda", "--out", "{out}/update_layouts_reach_4096.json"),
+            1.0,
+        ),
+    ),
+    "gpu-tests": (
+        # pytest comes with the wheels: ../shared/tools/device-wheels pytest==9.2.0 pluggy==1.7.0
+        # iniconfig==2.3.1 packaging==26.4 pygments==2.21.0
+        Step(
+            "pytest",
+            (PYTHON, "-m", "pytest", "-m", "gpu", "-p", "no:cacheprovider", "-q",
+             "--junitxml={out}/gpu_tests.xml"),
             1.0,
         ),
     ),
