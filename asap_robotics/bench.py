@@ -29,6 +29,10 @@ On CUDA it also counts the host synchronizations torch reports during an eager e
 and one update of each path, splits the GPU time of an eager step into Warp (physics) and torch kernels,
 and, after all rows, checks that a failed capture of an update step leaves CUDA usable.
 
+The timers are :mod:`asap_robotics.timing`'s and the checks :mod:`asap_robotics.equivalence`'s (which the
+suite also runs: ``tests/test_captured_update.py`` on the CPU, ``tests/test_on_gpu.py`` on CUDA); this
+module is the command: the variants it times, one row per task and world count, and its tables.
+
 It prints two tables (the measurements; training throughput beside published reference points) and writes
 JSON. Throughputs count env steps (one env step = ``decimation`` physics steps of one world); ``env/raw`` is
 the full env step's throughput over the raw physics' on the env's states, ``env/raw at rest`` over the raw
@@ -38,321 +42,44 @@ physics' at rest.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import copy
-import io
 import json
 import os
-import platform
 import tempfile
 import time
-import warnings
 from collections.abc import Callable
 from typing import Any
 
 import torch
-import warp as wp
-from rsl_rl.runners import OnPolicyRunner
-from rsl_rl.storage import RolloutStorage
 from torch.utils.tensorboard import SummaryWriter
 
 import tasks
 from asap_robotics import cli
 from asap_robotics.env import Env
+from asap_robotics.equivalence import (
+    asap_terms_difference,
+    failed_capture_check,
+    step_difference,
+    update_difference,
+)
 from asap_robotics.files import write_json
-from asap_robotics.rl.captured_update import CaptureFailed, CudaGraphRecorder
 from asap_robotics.rl.config import train_cfg
 from asap_robotics.rl.runner import Runner
 from asap_robotics.sim import resolve_device
-
-
-def synchronize(device: str) -> None:
-    """Wait for the GPU's queued work on ``device`` (nothing to wait for on the CPU)."""
-    if device.startswith("cuda"):
-        torch.cuda.synchronize(device)
-
-
-def timed(fn: Callable[[], Any], device: str, repeats: int, warmup: int = 2) -> float:
-    """Mean seconds per call of ``fn`` over ``repeats`` calls, after ``warmup`` untimed calls."""
-    for _ in range(warmup):
-        fn()
-    synchronize(device)
-    start = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    synchronize(device)
-    return (time.perf_counter() - start) / repeats
-
-
-def record_raw_physics(env: Env) -> wp.Graph:
-    """``decimation`` bare MuJoCo-Warp steps of all the env's worlds, recorded as one graph."""
-    sim = env.sim
-    with wp.ScopedDevice(sim.wp_device):
-
-        def substeps() -> None:
-            for _ in range(sim.substeps):
-                sim.physics_step()
-
-        substeps()  # kernels loaded before the capture
-        with wp.ScopedCapture() as capture:
-            substeps()
-    return capture.graph
-
-
-def raw_physics_seconds(env: Env, graph: wp.Graph, repeats: int) -> float:
-    """Seconds per replay of the raw physics ``graph``, replayed back to back from the env's current state.
-
-    With nothing changing the controls, the worlds settle and the solver converges in fewer iterations
-    than under a policy's actions: this is the raw physics at rest, an optimistic limit.
-    """
-    with wp.ScopedDevice(env.sim.wp_device):
-        return timed(lambda: wp.capture_launch(graph), env.device, repeats)
-
-
-def raw_physics_on_env_states_seconds(env: Env, graph: wp.Graph, repeats: int) -> float:
-    """Seconds per replay of the raw physics ``graph``, each from the state an env step just left.
-
-    The env steps with random actions (as the env-step timing does) and each replay starts where that
-    step ended: the solver meets the env's own states, contacts and controls, so this is the limit the
-    env step can reach. On CUDA, events on torch's stream bracket the replay alone and the replay is
-    queued behind the env step, so neither the step nor a launch gap is counted.
-    """
-    actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
-    on_cuda = env.device.startswith("cuda")
-    with wp.ScopedDevice(env.sim.wp_device):
-        stream = wp.stream_from_torch(torch.cuda.current_stream(env.device)) if on_cuda else None
-        spans: list[tuple[Any, Any]] = []
-        total = 0.0
-        for i in range(repeats + 2):
-            env.step(torch.randn_like(actions))
-            if on_cuda:
-                start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-                start.record()
-                wp.capture_launch(graph, stream=stream)
-                end.record()
-                if i >= 2:  # as timed(): two calls of warm-up
-                    spans.append((start, end))
-            else:
-                begin = time.perf_counter()
-                wp.capture_launch(graph)
-                if i >= 2:
-                    total += time.perf_counter() - begin
-        if on_cuda:
-            synchronize(env.device)
-            total = sum(start.elapsed_time(end) for start, end in spans) / 1e3
-    return total / repeats
-
-
-def fill_rollout(runner: OnPolicyRunner, bookkeeping: bool = False) -> None:
-    """A fresh real rollout of the runner's length, so that the next ``alg.update()`` has data; with
-    ``bookkeeping``, the logger's episode bookkeeping of each step too, as in training."""
-    alg, env = runner.alg, runner.env
-    alg.train_mode()
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(runner.cfg["num_steps_per_env"]):
-            actions = alg.act(obs)
-            obs, rewards, dones, extras = env.step(actions)
-            alg.process_env_step(obs, rewards, dones, extras)
-            if bookkeeping:
-                runner.logger.process_env_step(rewards, dones, extras)
-        alg.compute_returns(obs)
-
-
-def copy_rollout(source: RolloutStorage, target: RolloutStorage) -> None:
-    """Copy a filled rollout storage into another of the same layout."""
-    for key in source.observations.keys():  # noqa: SIM118 (a TensorDict)
-        target.observations[key].copy_(source.observations[key])
-    for name in ("actions", "rewards", "dones", "values", "actions_log_prob", "returns", "advantages"):
-        getattr(target, name).copy_(getattr(source, name))
-    if target.distribution_params is None:  # created by the first transition the target records
-        target.distribution_params = tuple(p.clone() for p in source.distribution_params)  # type: ignore[union-attr]
-    else:  # in place, as the storage itself writes them: a recorded update reads them where they are
-        for mine, theirs in zip(target.distribution_params, source.distribution_params, strict=True):  # type: ignore[arg-type]
-            mine.copy_(theirs)
-    target.step = source.step
-
-
-def update_difference(eager: OnPolicyRunner, captured: OnPolicyRunner, seed: int = 0) -> dict[str, float]:
-    """Largest differences after one update of one algorithm in the eager loop (``eager``) and on the
-    captured path (``captured``), from the same weights, rollout (``eager``'s, filled here) and random
-    state: of the mean losses (relative), of the actor's and critic's parameters, and of the learning rate.
-
-    On CUDA the captured update warms up, records its graph and replays it within this one update, so all
-    three ways a captured step runs are compared.
-    """
-    captured.alg.actor.load_state_dict(eager.alg.actor.state_dict())
-    captured.alg.critic.load_state_dict(eager.alg.critic.state_dict())
-    fill_rollout(eager)
-    copy_rollout(eager.alg.storage, captured.alg.storage)
-    losses = []
-    for runner in (eager, captured):
-        torch.manual_seed(seed)  # the same permutation and perturbations (CAPS, L2C2) for both
-        losses.append(runner.alg.update())
-    eager_losses, captured_losses = losses
-    if eager_losses.keys() != captured_losses.keys():
-        raise ValueError(
-            f"the two updates log different losses: {list(eager_losses)} vs {list(captured_losses)}"
-        )
-    loss_difference = max(
-        abs(eager_losses[key] - captured_losses[key]) / max(abs(eager_losses[key]), 1e-6)
-        for key in eager_losses
-    )
-    parameter_difference = 0.0
-    for model in ("actor", "critic"):
-        theirs = dict(getattr(captured.alg, model).named_parameters())
-        for name, parameter in getattr(eager.alg, model).named_parameters():
-            parameter_difference = max(parameter_difference, (parameter - theirs[name]).abs().max().item())
-    return {
-        "losses": loss_difference,
-        "parameters": parameter_difference,
-        "learning_rate": abs(eager.alg.learning_rate - captured.alg.learning_rate),
-    }
-
-
-def collection_seconds(runner: Runner, rollouts: int) -> float:
-    """Seconds per rollout of the training loop's collection (act, env step, record, the logger's
-    bookkeeping, returns) with no update in between: the collection-only rate."""
-    total = 0.0
-    for i in range(rollouts + 1):
-        synchronize(runner.env.device)
-        start = time.perf_counter()
-        fill_rollout(runner, bookkeeping=True)
-        synchronize(runner.env.device)
-        if i > 0:
-            total += time.perf_counter() - start
-        runner.alg.storage.clear()
-    return total / rollouts
-
-
-def training_throughput(runner: Runner, warmup_iterations: int, iterations: int) -> dict[str, float]:
-    """Env steps/s of ``runner.learn`` (the loop users train with), over ``iterations`` iterations after
-    ``warmup_iterations`` (lazy initializations, graph recordings, compilations).
-
-    Timed from one iteration's log call to the next: by then the iteration's update has transferred its
-    losses, so its rollout and update have run on the device; the writer's start-up and the final
-    checkpoint of ``learn`` stay out.
-    """
-    if warmup_iterations < 1:
-        raise ValueError(f"training_throughput needs at least 1 warm-up iteration, got {warmup_iterations}")
-    stamps: list[float] = []
-    log = runner.logger.log
-
-    def stamped_log(*args: Any, **kwargs: Any) -> None:
-        stamps.append(time.perf_counter())
-        log(*args, **kwargs)
-
-    runner.logger.log = stamped_log  # type: ignore[method-assign]
-    try:
-        with contextlib.redirect_stdout(io.StringIO()):  # the runner's progress lines
-            runner.learn(warmup_iterations + iterations)
-    finally:
-        runner.logger.log = log  # type: ignore[method-assign]
-    wall = stamps[-1] - stamps[-1 - iterations]
-    steps = iterations * runner.env.num_envs * runner.cfg["num_steps_per_env"]
-    return {
-        "env_steps_per_s": steps / wall,
-        "iteration_ms": 1e3 * wall / iterations,
-        "iterations": iterations,
-    }
-
-
-def update_seconds(runner: Runner, repeats: int) -> float:
-    """Seconds per ``alg.update()``, each on a fresh real rollout of the runner's length."""
-    alg, env = runner.alg, runner.env
-    total = 0.0
-    for i in range(repeats + 1):
-        fill_rollout(runner)
-        synchronize(env.device)
-        start = time.perf_counter()
-        alg.update()
-        synchronize(env.device)
-        if i > 0:  # the first update pays for lazy initializations
-            total += time.perf_counter() - start
-    return total / repeats
-
-
-def inference_ms(runner: Runner, repeats: int) -> tuple[float, float]:
-    """Milliseconds of one rollout ``act`` (actor, critic, sampling) and of the deterministic actor."""
-    obs = runner.env.get_observations()
-    policy = runner.alg.get_policy()
-    device = runner.env.device
-    with torch.inference_mode():
-        act = timed(lambda: runner.alg.act(obs), device, repeats)
-        runner.alg.transition.clear()
-        actor = timed(lambda: policy(obs), device, repeats)
-    return 1e3 * act, 1e3 * actor
-
-
-def step_difference(
-    task: str, num_envs: int, device: str, steps: int = 50, **variant: Any
-) -> dict[str, float]:
-    """Largest difference between an eager env and one built with ``variant`` options, same actions.
-
-    Both are play envs (no observation noise) from the same seed, stepped for fewer steps than the first
-    command resample or time-out: the random draws of a step are then all masked out, so the two must
-    agree up to float rounding however their random streams differ. Halfway, both double their reward
-    weights, as a curriculum would: a recorded step graph must then be recorded again.
-    """
-    envs = [
-        tasks.make_env(task, num_envs, device=device, seed=0, play=True, observation_noise=False, **options)
-        for options in ({"capture_step": False, "compile_step": False}, variant)
-    ]
-    generator = torch.Generator().manual_seed(0)
-    obs_diff = reward_diff = 0.0
-    for step in range(steps):
-        if step == steps // 2:
-            for env in envs:
-                env.reward_weights.update({name: 2.0 * w for name, w in env.reward_weights.items()})
-        actions = torch.randn(num_envs, envs[0].num_actions, generator=generator).to(envs[0].device)
-        (obs_a, reward_a, *_), (obs_b, reward_b, *_) = (env.step(actions) for env in envs)
-        for group, value in obs_a.items():
-            obs_diff = max(obs_diff, (value - obs_b[group]).abs().max().item())
-        reward_diff = max(reward_diff, (reward_a - reward_b).abs().max().item())
-    return {"max_obs_diff": obs_diff, "max_reward_diff": reward_diff, "steps": steps}
-
-
-def host_syncs(fn: Callable[[], Any], device: str) -> int:
-    """How many synchronizing CUDA operations torch reports while ``fn`` runs (0 on the CPU)."""
-    if not device.startswith("cuda"):
-        return 0
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        torch.cuda.set_sync_debug_mode("warn")
-        try:
-            fn()
-        finally:
-            torch.cuda.set_sync_debug_mode("default")
-    return sum("synchroniz" in str(w.message) for w in caught)
-
-
-def gpu_time_split(env: Env, steps: int = 10) -> dict[str, float]:
-    """GPU milliseconds per eager env step in Warp kernels (physics, resets, kinematics) and torch kernels."""
-    actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
-    env.step(actions)
-    torch.cuda.synchronize(env.device)
-    activities = [torch.profiler.ProfilerActivity.CPU, torch.profiler.ProfilerActivity.CUDA]
-    with torch.profiler.profile(activities=activities) as profile:
-        for _ in range(steps):
-            env.step(actions)
-        torch.cuda.synchronize(env.device)
-    warp_us = torch_us = 0.0
-    kernels = 0
-    for event in profile.events():
-        if event.device_type != torch.autograd.DeviceType.CUDA:
-            continue
-        kernels += 1
-        # Warp names its kernels <name>_cuda_kernel_forward (backward for adjoints)
-        if "_cuda_kernel_" in event.name:
-            warp_us += event.time_range.elapsed_us()
-        else:
-            torch_us += event.time_range.elapsed_us()
-    return {
-        "warp_gpu_ms": warp_us / steps / 1e3,
-        "torch_gpu_ms": torch_us / steps / 1e3,
-        "kernels_per_step": kernels / steps,
-    }
-
+from asap_robotics.timing import (
+    collection_seconds,
+    device_name,
+    fill_rollout,
+    gpu_time_split,
+    host_syncs,
+    inference_ms,
+    raw_physics_on_env_states_seconds,
+    raw_physics_seconds,
+    record_raw_physics,
+    rollout_step,
+    timed,
+    training_throughput,
+    update_seconds,
+)
 
 UPDATE_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     # name -> (train.py's --algo, algorithm config overrides)
@@ -394,40 +121,6 @@ def update_variants(device: str, compiled_terms: bool = False) -> dict[str, tupl
     if compiled_terms and device.startswith("cuda"):
         return {**UPDATE_VARIANTS, **COMPILED_TERMS_VARIANTS}
     return dict(UPDATE_VARIANTS)
-
-
-def asap_terms_difference(reference: Any, other: Any, device: str, calls: int = 4) -> dict[str, float]:
-    """Largest differences between two ASAP algorithms' loss regions, terms and gradients (of the inputs
-    and of the predictor head), over ``calls`` calls on fresh random mini-batches of one shape: a region
-    replayed from graphs records on the first and replays on the others."""
-    generator = torch.Generator(device=device).manual_seed(0)
-    batch, hidden_dim, action_dim = 1024, 64, 7
-    head = torch.nn.Linear(hidden_dim, action_dim, device=device)
-    heads = [copy.deepcopy(head), copy.deepcopy(head)]  # one per algorithm, kept across calls
-    worst = {"terms": 0.0, "gradients": 0.0}
-    for _ in range(calls):
-        stacked = torch.randn(3 * batch, action_dim, device=device, generator=generator)
-        hidden = torch.randn(3 * batch, hidden_dim, device=device, generator=generator)
-        valid_t1 = torch.rand(batch, device=device, generator=generator) > 0.2
-        valid_t2 = valid_t1 & (torch.rand(batch, device=device, generator=generator) > 0.2)
-        results = []
-        for alg, predictor in zip((reference, other), heads, strict=True):
-            leaves = [stacked.clone().requires_grad_(), hidden.clone().requires_grad_()]
-            predictor.zero_grad(set_to_none=True)
-            terms = alg._asap_losses(
-                *leaves, predictor, (0, batch, 2 * batch), valid_t1, valid_t2, "reference", 1e-4
-            )
-            terms["smoothness"].backward()
-            grads = [leaves[0].grad, leaves[1].grad, predictor.weight.grad, predictor.bias.grad]
-            results.append(
-                ({k: v.detach().clone() for k, v in terms.items()}, [g.clone() for g in grads])  # type: ignore[union-attr]
-            )
-        (terms_a, grads_a), (terms_b, grads_b) = results
-        for name in terms_a:
-            worst["terms"] = max(worst["terms"], (terms_a[name] - terms_b[name]).abs().max().item())
-        for grad_a, grad_b in zip(grads_a, grads_b, strict=True):
-            worst["gradients"] = max(worst["gradients"], (grad_a - grad_b).abs().max().item())
-    return worst
 
 
 def update_variant_cfg(task: str, variant: tuple[str, dict[str, Any]]) -> dict[str, Any]:
@@ -596,22 +289,6 @@ def training_measurements(env: Env, task: str, iterations: int, warmup: int = 3)
     return row
 
 
-def rollout_step(runner: Runner) -> None:
-    """One step of rsl-rl's collection loop: act, env step, record (what runs num_steps_per_env times)."""
-    with torch.inference_mode():
-        obs = runner.env.get_observations()
-        actions = runner.alg.act(obs)
-        obs, rewards, dones, extras = runner.env.step(actions)
-        runner.alg.process_env_step(obs, rewards, dones, extras)
-        runner.logger.process_env_step(rewards, dones, extras)
-
-
-def device_name(device: str) -> str:
-    if device.startswith("cuda"):
-        return torch.cuda.get_device_name(device)
-    return f"cpu ({platform.processor() or platform.machine()}, {os.cpu_count()} cores; Warp CPU device)"
-
-
 def millions(value: float) -> str:
     """A throughput as ``3.41M`` (or ``82k`` below a million)."""
     return f"{value / 1e6:.2f}M" if value >= 1e6 else f"{value / 1e3:.0f}k"
@@ -673,38 +350,6 @@ def format_reference_table(rows: list[dict[str, Any]]) -> str:
                 f"| {millions(point.training_env_steps_per_s)} |"
             )
     return "\n".join(lines)
-
-
-def failed_capture_check(device: str) -> dict[str, Any]:
-    """Record a step that reads a device value on the host, which no CUDA graph can hold, and check the
-    recorder's way out: :class:`CaptureFailed`, then eager CUDA work and random draws work, and a later
-    recording replays fresh random numbers. Run last: a capture that breaks CUDA breaks what follows."""
-    recorder = CudaGraphRecorder(device)
-    ones = torch.ones(8, device=device)
-
-    def read_on_host() -> None:
-        (ones * 2.0).sum().item()
-
-    try:
-        recorder.record(read_on_host)
-        outcome = "recorded: a capture that reads on the host should fail"
-    except CaptureFailed as failure:
-        outcome = f"CaptureFailed ({failure})"
-    noise = torch.zeros(8, device=device)
-
-    def draw() -> None:
-        noise.copy_(torch.rand(8, device=device))
-
-    recorder.warm_up(draw)
-    replay = recorder.record(draw)
-    replay()
-    first = noise.clone()
-    replay()
-    return {
-        "first_capture": outcome,
-        "eager_after": float((ones * 2.0).sum().item()),
-        "replayed_draws_differ": bool((noise != first).any().item()),
-    }
 
 
 def sizes_by_task(

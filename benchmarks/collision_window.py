@@ -28,7 +28,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 import tasks  # noqa: E402
-from asap_robotics import bench  # noqa: E402
+from asap_robotics import bench, timing  # noqa: E402
 from asap_robotics.config import EnvConfig  # noqa: E402
 from asap_robotics.files import write_json  # noqa: E402
 from asap_robotics.rl.runner import Runner  # noqa: E402
@@ -72,7 +72,7 @@ def measure(
                 log_dir=logs,
                 device=env.device,
             )
-            row["train_asap"] = bench.training_throughput(runner, 3, train_iterations)
+            row["train_asap"] = timing.training_throughput(runner, 3, train_iterations)
     row["overflows"] = env.report_overflows()
     row["wall_s"] = round(time.time() - start, 1)
     return row
@@ -134,9 +134,9 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(rows[-1]), flush=True)
             if args.out:
                 write_json(
-                    args.out, {"device": bench.device_name(device), "rows": rows, "table": table(rows)}
+                    args.out, {"device": timing.device_name(device), "rows": rows, "table": table(rows)}
                 )
-    print(f"\ndevice: {bench.device_name(device)}\n\n{table(rows)}")
+    print(f"\ndevice: {timing.device_name(device)}\n\n{table(rows)}")
     return 0
 
 

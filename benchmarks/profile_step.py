@@ -29,8 +29,12 @@ import warp as wp
 from torch.utils.tensorboard import SummaryWriter
 
 import tasks
-from asap_robotics.bench import (
-    asap_terms_difference,
+from asap_robotics.bench import update_variant_cfg, update_variants
+from asap_robotics.env import Env
+from asap_robotics.equivalence import asap_terms_difference, update_difference
+from asap_robotics.files import write_json
+from asap_robotics.rl.runner import Runner
+from asap_robotics.timing import (
     device_name,
     fill_rollout,
     raw_physics_on_env_states_seconds,
@@ -39,14 +43,8 @@ from asap_robotics.bench import (
     rollout_step,
     synchronize,
     timed,
-    update_difference,
     update_seconds,
-    update_variant_cfg,
-    update_variants,
 )
-from asap_robotics.env import Env
-from asap_robotics.files import write_json
-from asap_robotics.rl.runner import Runner
 
 VARIANTS: dict[str, tuple[bool, bool]] = {
     # name -> (compiled torch terms, whole-step CUDA graph)

@@ -22,11 +22,12 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import tasks
 from asap_robotics import cli
-from asap_robotics.bench import device_name, update_seconds, update_variant_cfg
+from asap_robotics.bench import update_variant_cfg
 from asap_robotics.files import write_json
 from asap_robotics.rl.mini_batches import LAYOUTS
 from asap_robotics.rl.runner import Runner
 from asap_robotics.sim import resolve_device
+from asap_robotics.timing import device_name, update_seconds
 
 
 def main(argv: list[str] | None = None) -> int:

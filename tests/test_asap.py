@@ -21,7 +21,7 @@ from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
-from asap_robotics.bench import copy_rollout
+from asap_robotics.equivalence import copy_rollout
 from asap_robotics.rl.asap import ASAP, alignment_loss, prediction_loss, temporal_loss
 from asap_robotics.rl.baselines import CAPS, L2C2, GradCAPS, hellinger_squared, l2c2_losses
 from asap_robotics.rl.config import AgentConfig, PolicyConfig, PPOConfig, train_cfg
@@ -772,9 +772,9 @@ def test_algorithm_classes_match_the_config_table() -> None:
 
 
 def test_the_bench_check_of_two_loss_regions_finds_equal_ones_equal_and_different_ones_not() -> None:
-    """``bench.asap_terms_difference``, which checks the CUDA-graph region against the compiled one on
+    """``equivalence.asap_terms_difference``, which checks the CUDA-graph region against the compiled one on
     the GPU: here between eager and compiled terms, then against a different λ."""
-    from asap_robotics.bench import asap_terms_difference
+    from asap_robotics.equivalence import asap_terms_difference
 
     eager = make_runner("asap").alg
     compiled = make_runner("asap", compile_smoothness=True).alg

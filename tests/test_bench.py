@@ -8,11 +8,11 @@ import sys
 
 import pytest
 
-from asap_robotics import bench
+from asap_robotics import bench, equivalence
 
 
 def test_compiled_step_computes_what_the_eager_step_does() -> None:
-    difference = bench.step_difference("reach", 16, "cpu", steps=30, compile_step=True)
+    difference = equivalence.step_difference("reach", 16, "cpu", steps=30, compile_step=True)
     assert difference["max_obs_diff"] <= 1e-6
     assert difference["max_reward_diff"] <= 1e-6
 

@@ -20,7 +20,7 @@ from rsl_rl.runners import OnPolicyRunner
 from test_asap import LinearSystemEnv, collect, make_runner, small_agent
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from asap_robotics.bench import update_difference
+from asap_robotics.equivalence import update_difference
 from asap_robotics.rl.captured_update import CapturedUpdate, CaptureFailed, adapted_learning_rate
 from asap_robotics.rl.config import AgentConfig, train_cfg
 from asap_robotics.rl.smooth_ppo import SmoothPPO

@@ -20,7 +20,7 @@ import pytest
 import torch
 
 import tasks
-from asap_robotics import bench
+from asap_robotics import bench, equivalence
 from asap_robotics.rl.runner import Runner
 
 pytestmark = [
@@ -40,31 +40,33 @@ def test_the_recorded_env_step_is_the_eager_step(task: str) -> None:
     """Reach (the arm tasks' terms) and ANYmal rough (terrain, collision window, height scan, contact
     sensors, curriculum): one recorded graph against the eager step, through a change of reward weights
     that forces a new recording."""
-    difference = bench.step_difference(task, WORLDS, DEVICE, steps=30, capture_step=True, compile_step=False)
+    difference = equivalence.step_difference(
+        task, WORLDS, DEVICE, steps=30, capture_step=True, compile_step=False
+    )
     assert difference["max_obs_diff"] <= 1e-5 and difference["max_reward_diff"] <= 1e-6, difference
 
 
 @pytest.mark.parametrize(
-    ("algo", "eager", "captured"),
+    ("eager", "captured"),
     [
-        ("ppo", "ppo_eager", "ppo_captured"),
-        ("asap", "asap_eager", "asap_captured"),
-        ("asap", "asap_eager_trajectories", "asap_captured_trajectories"),
+        ("ppo_eager", "ppo_captured"),
+        ("asap_eager", "asap_captured"),
+        ("asap_eager_trajectories", "asap_captured_trajectories"),
     ],
 )
-def test_the_captured_update_is_the_eager_update_on_a_task(algo: str, eager: str, captured: str) -> None:
+def test_the_captured_update_is_the_eager_update_on_a_task(eager: str, captured: str) -> None:
     """One update of reach's PPO and ASAP from the same weights, rollout and seed: the captured one warms
     up, records and replays within it, and lands where the eager loop does."""
     env = tasks.make_env("reach", WORLDS, device=DEVICE, seed=0)
-    runners = [
-        Runner(
-            env, bench.update_variant_cfg("reach", bench.UPDATE_VARIANTS[name]), log_dir=None, device=DEVICE
-        )
-        for name in (eager, captured)
-    ]
-    difference = bench.update_difference(*runners, seed=3)
+
+    def runner(variant: str) -> Runner:
+        cfg = bench.update_variant_cfg("reach", bench.UPDATE_VARIANTS[variant])
+        return Runner(env, cfg, log_dir=None, device=DEVICE)
+
+    eager_runner, captured_runner = runner(eager), runner(captured)
+    difference = equivalence.update_difference(eager_runner, captured_runner, seed=3)
     if DEVICE.startswith("cuda"):
-        assert runners[1].alg._captured_update.runs_as == "cuda_graph"
+        assert captured_runner.alg._captured_update.runs_as == "cuda_graph"
     assert difference["losses"] <= 1e-4 and difference["parameters"] <= 1e-5, difference
     assert difference["learning_rate"] <= 1e-12, difference
 
@@ -80,13 +82,13 @@ def test_the_graphed_asap_terms_are_the_compiled_ones() -> None:
             bench.COMPILED_TERMS_VARIANTS["asap_compiled_terms"],
         )
     )
-    difference = bench.asap_terms_difference(graphed, compiled, DEVICE)
+    difference = equivalence.asap_terms_difference(graphed, compiled, DEVICE)
     assert difference["terms"] <= 1e-5 and difference["gradients"] <= 1e-5, difference
 
 
 def test_a_failed_capture_leaves_cuda_usable() -> None:
     """Run last in this file: a capture that broke CUDA would break what follows it."""
-    outcome = bench.failed_capture_check(DEVICE)
+    outcome = equivalence.failed_capture_check(DEVICE)
     assert outcome["first_capture"].startswith("CaptureFailed"), outcome
     assert outcome["eager_after"] == 16.0
     assert outcome["replayed_draws_differ"]
