@@ -1,0 +1,128 @@
+"""Compile the tasks' CUDA kernels ahead of time on a machine without a GPU, for the next lease to carry.
+
+A bare GPU machine compiles every Warp kernel a run loads before the run's first step: the first call
+of a lease idled 150–165 s of its 440–533 s (``gpu_samples`` in
+``results/<task>/campaign_<task>_first_call.json``), a later call of the same lease, its cache warm,
+15–30 s. Warp's NVRTC compiles CUDA code for an architecture without a device, so this script builds
+each task's env on the CPU, steps it, and compiles every (module, block size) that the env loaded for
+sm_90 (H100 and H200) into the layout of the campaign's kernel cache:
+
+    python benchmarks/cuda_kernels.py --out runs/campaign/kernels.tar.gz [--tasks lift repose]
+
+The cache holds a cubin and a PTX file per module: Warp loads cubins when the card's driver is older than
+its NVRTC, PTX otherwise (the driver then translates it, which a warm cache does not spare). A chunk call
+carries the archive and ``campaign.py next --kernel-cache D`` unpacks it when D is empty. A module is found
+by a hash of its source and options; one that the GPU builds otherwise (tile kernels launched with other
+block sizes) has another hash there and compiles as before, so a stale or foreign entry is never loaded.
+Torch's compiled env step (Triton) still compiles on the card.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tarfile
+import tempfile
+import time
+
+import torch
+from warp._src import context as warp_context
+
+import tasks
+from asap_robotics import cli
+
+ARCH = 90
+"""sm_90: the H100's and the H200's."""
+
+STEPS = 8
+"""Env steps per task: the first loads the step's kernels, resets included (they run masked every step)."""
+
+
+def load_task_kernels(task: str, num_envs: int) -> None:
+    """Build ``task``'s training env on the CPU and step it with random actions, so that Warp loads every
+    kernel of its physics, sensors, terrain and resets."""
+    env = tasks.make_env(task, num_envs, device="cpu", seed=0)
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(STEPS):
+        env.step(torch.randn(num_envs, env.num_actions, generator=generator))
+
+
+def loaded_modules() -> list[tuple[warp_context.Module, int]]:
+    """Every (module, block size) loaded in this process so far."""
+    return [
+        (module, block_dim)
+        for module in warp_context.user_modules.values()
+        for (_, block_dim) in list(module.execs)
+    ]
+
+
+def compile_for_cuda(module: warp_context.Module, block_dim: int, cache: str) -> list[str]:
+    """Compile one module for sm_90 as cubin and PTX into ``cache`` as Warp's kernel cache lays it out;
+    return the formats that failed (tile kernels whose CPU block size NVRTC's math libraries refuse)."""
+    folder = os.path.join(cache, module.get_module_identifier(block_dim=block_dim))
+    failed = []
+    for use_ptx in (False, True):
+        try:
+            module._compile(
+                None, folder, output_arch=ARCH, use_ptx=use_ptx, options=module.resolved_options[block_dim]
+            )
+        except Exception:
+            failed.append("ptx" if use_ptx else "cubin")
+    return failed
+
+
+def pack(cache: str, path: str, merge: bool) -> None:
+    """Write ``cache`` as the campaign's kernels archive (``warp/<module>/<files>``, sources left out),
+    keeping the other entries of an archive already at ``path`` when ``merge``."""
+    with tempfile.TemporaryDirectory() as staging:
+        if merge and os.path.isfile(path):
+            with tarfile.open(path) as archive:
+                archive.extractall(staging, filter="data")
+        target = os.path.join(staging, "warp")
+        for name in os.listdir(cache):
+            for file in os.listdir(os.path.join(cache, name)):
+                if not file.endswith((".cu", ".cpp")):
+                    os.makedirs(os.path.join(target, name), exist_ok=True)
+                    shutil.copy2(os.path.join(cache, name, file), os.path.join(target, name, file))
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        with tarfile.open(path + ".tmp", "w:gz") as archive:
+            for folder in sorted(os.listdir(staging)):
+                archive.add(os.path.join(staging, folder), arcname=folder)
+        os.replace(path + ".tmp", path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", nargs="+", default=list(tasks.NAMES), help="registered tasks to compile")
+    p.add_argument("--out", required=True, help="the archive to write (e.g. runs/campaign/kernels.tar.gz)")
+    p.add_argument(
+        "--num-envs", type=int, default=4, help="worlds of each CPU env (kernels do not depend on it)"
+    )
+    p.add_argument("--merge", action="store_true", help="keep the entries of an archive already at --out")
+    args = p.parse_args(argv)
+    for name in args.tasks:
+        tasks.check(name)
+    cli.check_positive("--num-envs", args.num_envs)
+    with tempfile.TemporaryDirectory() as cache:
+        done: set[str] = set()
+        for task in args.tasks:
+            start = time.time()
+            load_task_kernels(task, args.num_envs)
+            fresh = [(m, b) for m, b in loaded_modules() if m.get_module_identifier(block_dim=b) not in done]
+            refused = 0
+            for module, block_dim in fresh:
+                refused += bool(compile_for_cuda(module, block_dim, cache))
+                done.add(module.get_module_identifier(block_dim=block_dim))
+            print(
+                f"{task}: {len(fresh)} modules compiled for sm_{ARCH} ({refused} left to the GPU) in "
+                f"{time.time() - start:.0f} s",
+                flush=True,
+            )
+        pack(cache, args.out, args.merge)
+    print(f"wrote {args.out} ({os.path.getsize(args.out) / 2**20:.1f} MiB, {len(done)} modules)")
+    return 0
+
+
+if __name__ == "__main__":
+    cli.run(main)

@@ -1,0 +1,66 @@
+"""CUDA kernels compiled ahead of time on the CPU (``benchmarks/cuda_kernels.py``): each lands where Warp's
+loader on a GPU looks for it, in the archive layout that the campaign's chunk calls unpack."""
+
+from __future__ import annotations
+
+import os
+import sys
+import tarfile
+from pathlib import Path
+
+import pytest
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import campaign
+import cuda_kernels
+
+
+@wp.kernel
+def doubled(values: wp.array(dtype=float)):  # type: ignore[valid-type]
+    i = wp.tid()
+    values[i] = 2.0 * values[i]
+
+
+def test_a_loaded_module_compiles_for_sm90_where_the_gpu_looks_and_travels_in_the_campaign_archive(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    values = wp.ones(4, dtype=float, device="cpu")
+    wp.launch(doubled, dim=4, inputs=[values], device="cpu")
+    assert values.numpy().tolist() == [2.0] * 4
+    module = doubled.module
+    (block_dim,) = [b for m, b in cuda_kernels.loaded_modules() if m is module]
+
+    cache = tmp_path / "compiled"
+    assert cuda_kernels.compile_for_cuda(module, block_dim, str(cache)) == []
+    identifier = module.get_module_identifier(block_dim=block_dim)
+    # The names Warp's loader forms on an sm_90 card, in both of its output formats
+    cubin_name = module._get_compile_output_name(None, 90, use_ptx=False, block_dim=block_dim)
+    ptx_name = module._get_compile_output_name(None, 90, use_ptx=True, block_dim=block_dim)
+    assert (cubin_name, ptx_name) == (f"{identifier}.sm90.cubin", f"{identifier}.sm90.ptx")
+    assert (cache / identifier / cubin_name).read_bytes().startswith(b"\x7fELF")
+    assert ".target sm_90" in (cache / identifier / ptx_name).read_text()
+
+    archive = tmp_path / "kernels.tar.gz"
+    cuda_kernels.pack(str(cache), str(archive), merge=False)
+    with tarfile.open(archive) as packed:
+        assert not [name for name in packed.getnames() if name.endswith((".cu", ".cpp"))]
+    for variable in campaign.KERNEL_CACHE_DIRS:
+        monkeypatch.setenv(variable, "unset by the test")
+    root = tmp_path / "lease"
+    campaign.use_kernel_cache(str(root), str(archive))
+    warp_cache = Path(os.environ["WARP_CACHE_PATH"])
+    for name in (cubin_name, ptx_name, f"{identifier}.meta"):
+        assert (warp_cache / identifier / name).is_file(), name
+
+    # A later run adds its modules to what the archive already holds
+    other = tmp_path / "other"
+    (other / "wp_other_0000000").mkdir(parents=True)
+    (other / "wp_other_0000000" / "wp_other_0000000.sm90.cubin").write_bytes(b"\x7fELF other")
+    cuda_kernels.pack(str(other), str(archive), merge=True)
+    with tarfile.open(archive) as packed:
+        names = packed.getnames()
+    assert (
+        f"warp/{identifier}/{cubin_name}" in names
+        and "warp/wp_other_0000000/wp_other_0000000.sm90.cubin" in names
+    )
