@@ -27,7 +27,8 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
 A chunk whose runs did not all reach their iterations in a lease stays todo; its archive, carried into the
 next lease as runs/campaign/NAME.tar.gz, lets the runs go on there. Each call also writes the kernels its
 runs compiled with --kernel-cache D (kernels.tar.gz: Warp's, Triton's and Inductor's caches); carried as
-runs/campaign/kernels.tar.gz, it spares the next lease the compiling.
+runs/campaign/kernels.tar.gz, it spares the next lease the compiling. Before any lease has brought one back,
+``python benchmarks/cuda_kernels.py --out runs/campaign/kernels.tar.gz`` compiles the Warp part on the CPU.
 """
 
 from __future__ import annotations
