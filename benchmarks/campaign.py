@@ -7,9 +7,11 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
 
     python benchmarks/campaign.py status
         the plan: every chunk, its state and its runs' sum of solo GPU-seconds
-    python benchmarks/campaign.py next --budget-s 540 --out $OUT [--chunk NAME ...] [--mps] [--kernel-cache D]
+    python benchmarks/campaign.py next --budget-s 540 --out $OUT [--chunk NAME ... [--together]] [--mps]
+                                       [--kernel-cache D]
         on the GPU machine: train the next todo chunk (or the NAMEs in turn, each for what is left of
-        --budget-s), all its runs at once (benchmarks/seeds.py), in --root/NAME (default
+        --budget-s; with --together all at once, one launcher each, which shares the card among more runs),
+        all its runs at once (benchmarks/seeds.py), in --root/NAME (default
         /tmp/campaign/NAME, which back-to-back calls of one lease share; a run goes on from its newest
         checkpoint, and a chunk whose runs are all done only packs again). Writes to --out each chunk's
         archive (NAME.tar.gz: every run's newest checkpoint, config, metrics and log), its launcher log and
@@ -37,6 +39,7 @@ import argparse
 import datetime
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tarfile
@@ -44,7 +47,8 @@ import threading
 import time
 from typing import Any
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
 from asap_robotics.files import portable_path, read_json, write_json  # noqa: E402 (light: no torch)
@@ -200,7 +204,8 @@ def pack_kernel_cache(root: str, out: str) -> str:
 
 
 def train_chunks(args: argparse.Namespace) -> int:
-    """Train the chunks named (or the next todo one) in turn, each with what is left of the budget.
+    """Train the chunks named (or the next todo one) in turn, each with what is left of the budget, or with
+    ``--together`` all at once, each its own launcher, for the whole budget.
 
     A lease's later call names the chunk it went on with first and the next after it: a chunk whose runs
     are all done packs again at once and hands the rest of the call to the next one."""
@@ -216,12 +221,15 @@ def train_chunks(args: argparse.Namespace) -> int:
     deadline = time.time() + args.budget_s
     code = 0
     try:
-        for chunk in chunks:
-            left = deadline - time.time()
-            if left < args.min_chunk_s:
-                print(f"chunk {chunk['name']}: not started, {left:.0f} s of the budget left", flush=True)
-                continue
-            code = train_chunk(chunk, args, left, mps) or code
+        if args.together:
+            code = train_together(chunks, args, args.budget_s, mps)
+        else:
+            for chunk in chunks:
+                left = deadline - time.time()
+                if left < args.min_chunk_s:
+                    print(f"chunk {chunk['name']}: not started, {left:.0f} s of the budget left", flush=True)
+                    continue
+                code = train_chunk(chunk, args, left, mps) or code
     finally:
         if mps:
             stop_mps()
@@ -230,27 +238,37 @@ def train_chunks(args: argparse.Namespace) -> int:
     return code
 
 
-def train_chunk(chunk: dict[str, Any], args: argparse.Namespace, budget_s: float, mps: bool) -> int:
-    """Train one chunk's runs side by side for ``budget_s``; write its archive and report to ``args.out``."""
-    import seeds  # benchmarks/seeds.py, beside this file
+def chunk_root(chunk: dict[str, Any], args: argparse.Namespace) -> str:
+    """The chunk's run folder on this machine, which back-to-back calls of a lease share."""
+    return os.path.join(args.root, chunk["name"]) if args.root else f"/tmp/campaign/{chunk['name']}"
 
+
+def launcher_argv(chunk: dict[str, Any], args: argparse.Namespace, budget_s: float) -> list[str]:
+    """benchmarks/seeds.py's arguments for the chunk's runs side by side, resumed from a carried archive."""
     name = chunk["name"]
-    root = os.path.join(args.root, name) if args.root else f"/tmp/campaign/{name}"
-    carried = os.path.join(CARRIED_ARCHIVES, f"{name}.tar.gz")
     seeds_argv = [
         "--task", chunk["task"],
         "--algos", *chunk["algos"],
         "--seeds", *map(str, chunk["seeds"]),
         "--num-envs", str(chunk["num_envs"]),
         "--max-iterations", str(chunk["iterations"]),
-        "--root", root,
+        "--root", chunk_root(chunk, args),
         "--budget-s", str(round(budget_s)),
         "--grace-s", str(args.grace_s),
         "--archive-out", os.path.join(args.out, f"{name}.tar.gz"),
     ]  # fmt: skip
+    carried = os.path.join(CARRIED_ARCHIVES, f"{name}.tar.gz")
     if os.path.isfile(carried):  # unpack keeps a run the root already has as far
         seeds_argv += ["--archive-in", carried]
     print(f"chunk {name}: {' '.join(seeds_argv)}", flush=True)
+    return seeds_argv
+
+
+def train_chunk(chunk: dict[str, Any], args: argparse.Namespace, budget_s: float, mps: bool) -> int:
+    """Train one chunk's runs side by side for ``budget_s``; write its archive and report to ``args.out``."""
+    import seeds  # benchmarks/seeds.py, beside this file
+
+    seeds_argv = launcher_argv(chunk, args, budget_s)
     sampler = GpuSampler()
     sampler.start()
     started = time.time()
@@ -258,23 +276,67 @@ def train_chunk(chunk: dict[str, Any], args: argparse.Namespace, budget_s: float
         code = seeds.main(seeds_argv)
     finally:
         sampler.halt()
+    write_chunk_report(chunk, args, mps, time.time() - started, sampler.samples)
+    return code
+
+
+def train_together(chunks: list[dict[str, Any]], args: argparse.Namespace, budget_s: float, mps: bool) -> int:
+    """Train every chunk's runs at once for ``budget_s``, one launcher process per chunk (each writes its own
+    archive; their lines are prefixed by the chunk's name, as run names repeat across chunks)."""
+    sampler = GpuSampler()
+    sampler.start()
+    started = time.time()
+    launchers: list[tuple[dict[str, Any], subprocess.Popen[str], threading.Thread]] = []
+    try:
+        for chunk in chunks:
+            command = [sys.executable, os.path.join(HERE, "seeds.py"), *launcher_argv(chunk, args, budget_s)]
+            process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            relay = threading.Thread(target=prefix_lines, args=(process, f"[{chunk['name']}] "), daemon=True)
+            relay.start()
+            launchers.append((chunk, process, relay))
+        codes = [process.wait() for _, process, _ in launchers]
+        for _, _, relay in launchers:
+            relay.join(timeout=5)
+    finally:
+        for _, process, _ in launchers:
+            if process.poll() is None:  # this call was stopped: the launchers stop their runs themselves
+                process.send_signal(signal.SIGTERM)
+                process.wait()
+        sampler.halt()
+    for chunk, _, _ in launchers:
+        write_chunk_report(chunk, args, mps, time.time() - started, sampler.samples)
+    return next((code for code in codes if code), 0)
+
+
+def prefix_lines(process: subprocess.Popen[str], prefix: str) -> None:
+    assert process.stdout is not None
+    for line in process.stdout:
+        print(prefix + line, end="", flush=True)
+
+
+def write_chunk_report(
+    chunk: dict[str, Any], args: argparse.Namespace, mps: bool, wall_s: float, samples: list[dict[str, float]]
+) -> None:
+    """``args.out``/NAME.json: the card, the call's wall time and GPU samples, each run's progress and
+    overflows."""
+    root = chunk_root(chunk, args)
     report = read_json(os.path.join(root, "status.json"))
     runs = {run: overflow_and_progress(os.path.join(root, run)) for run in run_names(chunk)}
     write_json(
-        os.path.join(args.out, f"{name}.json"),
+        os.path.join(args.out, f"{chunk['name']}.json"),
         {
-            "chunk": name,
+            "chunk": chunk["name"],
             "card": gpu_name(),
             "mps": mps,
-            "call_wall_s": round(time.time() - started, 1),
+            "call_wall_s": round(wall_s, 1),
+            "trained_with": list(args.chunk or [chunk["name"]]) if args.together else [chunk["name"]],
             "finished": all(row["state"] == "done" for row in report["runs"].values()),
-            "gpu_samples": sampler.samples,
+            "gpu_samples": samples,
             "runs": {run: {**report["runs"][run], **runs[run]} for run in runs},
         },
     )
     for run, row in runs.items():
         print(f"{run:>12}: {row}", flush=True)
-    return code
 
 
 def overflow_and_progress(run_dir: str) -> dict[str, Any]:
@@ -383,6 +445,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     train.add_argument("--out", default=os.environ.get("OUT", "runs/campaign_out"), help="where results go")
     train.add_argument("--mps", action="store_true", help="run the runs under CUDA's multi-process service")
+    train.add_argument(
+        "--together",
+        action="store_true",
+        help="train the --chunk NAMEs at once, each for the whole budget, instead of in turn",
+    )
     train.add_argument(
         "--kernel-cache",
         metavar="DIR",

@@ -107,6 +107,29 @@ def test_a_chunk_trains_with_next_and_lands_with_finish(tmp_path: Path) -> None:
         campaign.find_chunk(campaign.load_plan(str(plan)), None)
 
 
+@pytest.mark.slow
+def test_chunks_trained_together_each_land_their_own_archive_and_report(tmp_path: Path, capsys) -> None:
+    """--together: one launcher per chunk at once, each chunk's lines marked with its name (both chunks
+    have a run ppo_s7), each chunk's archive and report as a chunk trained alone writes them."""
+    chunks = [
+        {"name": name, "task": "reach", "algos": ["ppo"], "seeds": [7], "iterations": 2, "num_envs": 8,
+         "solo_gpu_s": 1, "state": "todo"}
+        for name in ("first", "second")
+    ]  # fmt: skip
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({"chunks": chunks}))
+    out, root = tmp_path / "out", tmp_path / "runs"
+    argv = ["--plan", str(plan), "next", "--chunk", "first", "second", "--together", "--budget-s", "300"]
+    assert campaign.main([*argv, "--out", str(out), "--root", str(root)]) == 0
+    said = capsys.readouterr().out
+    for name in ("first", "second"):
+        assert (root / name / "ppo_s7" / "model_1.pt").is_file()
+        assert (out / f"{name}.tar.gz").is_file()
+        report = json.loads((out / f"{name}.json").read_text())
+        assert report["finished"] and report["trained_with"] == ["first", "second"]
+        assert f"[{name}] ppo_s7: exited 0 at 2 of 2 iterations" in said
+
+
 def test_a_runs_overflows_are_counted_per_kind_old_runs_as_their_sum(tmp_path: Path) -> None:
     from asap_robotics.sim import OVERFLOW_LOG_KEYS
 
