@@ -14,6 +14,8 @@ its NVRTC, PTX otherwise (the driver then translates it, which a warm cache does
 carries the archive and ``campaign.py next --kernel-cache D`` unpacks it when D is empty. A module is found
 by a hash of its source and options; one that the GPU builds otherwise (tile kernels launched with other
 block sizes) has another hash there and compiles as before, so a stale or foreign entry is never loaded.
+The hashes do not depend on the interpreter: reach's and lift's 49 compiled modules had the same names
+under Python 3.11 (here) and 3.12 (the GPU machine's), each from a fresh Warp cache.
 Torch's compiled env step (Triton) still compiles on the card.
 """
 
