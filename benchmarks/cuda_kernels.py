@@ -29,6 +29,7 @@ import tempfile
 import time
 
 import torch
+import warp
 from warp._src import context as warp_context
 
 import tasks
@@ -75,13 +76,14 @@ def compile_for_cuda(module: warp_context.Module, block_dim: int, cache: str) ->
 
 
 def pack(cache: str, path: str, merge: bool) -> None:
-    """Write ``cache`` as the campaign's kernels archive (``warp/<module>/<files>``, sources left out),
-    keeping the other entries of an archive already at ``path`` when ``merge``."""
+    """Write ``cache`` as the campaign's kernels archive, sources left out, keeping the other entries of an
+    archive already at ``path`` when ``merge``. Its entries are ``warp/<Warp's version>/<module>/<files>``:
+    Warp keeps its cache in a folder of its version under ``WARP_CACHE_PATH``."""
     with tempfile.TemporaryDirectory() as staging:
         if merge and os.path.isfile(path):
             with tarfile.open(path) as archive:
                 archive.extractall(staging, filter="data")
-        target = os.path.join(staging, "warp")
+        target = os.path.join(staging, "warp", warp.config.version)
         for name in os.listdir(cache):
             for file in os.listdir(os.path.join(cache, name)):
                 if not file.endswith((".cu", ".cpp")):

@@ -4,6 +4,7 @@ loader on a GPU looks for it, in the archive layout that the campaign's chunk ca
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 import tarfile
 from pathlib import Path
@@ -49,7 +50,15 @@ def test_a_loaded_module_compiles_for_sm90_where_the_gpu_looks_and_travels_in_th
         monkeypatch.setenv(variable, "unset by the test")
     root = tmp_path / "lease"
     campaign.use_kernel_cache(str(root), str(archive))
-    warp_cache = Path(os.environ["WARP_CACHE_PATH"])
+    # Where Warp itself looks under the WARP_CACHE_PATH that the campaign sets for its runs
+    found = subprocess.run(
+        [sys.executable, "-c", "import warp; warp.init(); print(warp.config.kernel_cache_dir)"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    warp_cache = Path(found.stdout.strip().splitlines()[-1])
+    assert warp_cache.parent == Path(os.environ["WARP_CACHE_PATH"]).resolve()
     for name in (cubin_name, ptx_name, f"{identifier}.meta"):
         assert (warp_cache / identifier / name).is_file(), name
 
@@ -60,7 +69,6 @@ def test_a_loaded_module_compiles_for_sm90_where_the_gpu_looks_and_travels_in_th
     cuda_kernels.pack(str(other), str(archive), merge=True)
     with tarfile.open(archive) as packed:
         names = packed.getnames()
-    assert (
-        f"warp/{identifier}/{cubin_name}" in names
-        and "warp/wp_other_0000000/wp_other_0000000.sm90.cubin" in names
-    )
+    version = wp.config.version
+    assert f"warp/{version}/{identifier}/{cubin_name}" in names
+    assert f"warp/{version}/wp_other_0000000/wp_other_0000000.sm90.cubin" in names
