@@ -48,7 +48,8 @@ def test_a_bad_plan_or_chunk_name_is_one_line(tmp_path: Path) -> None:
         campaign.find_chunk(campaign.load_plan(str(path)), "b")
 
 
-def test_next_starts_no_chunk_the_budget_left_cannot_hold(tmp_path: Path, capsys) -> None:
+def two_tiny_chunks(tmp_path: Path) -> Path:
+    """A plan of two todo chunks, "first" and "second", each one reach PPO run of 2 iterations at 8 envs."""
     chunks = [
         {"name": name, "task": "reach", "algos": ["ppo"], "seeds": [7], "iterations": 2, "num_envs": 8,
          "solo_gpu_s": 1, "state": "todo"}
@@ -56,6 +57,11 @@ def test_next_starts_no_chunk_the_budget_left_cannot_hold(tmp_path: Path, capsys
     ]  # fmt: skip
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"chunks": chunks}))
+    return plan
+
+
+def test_next_starts_no_chunk_the_budget_left_cannot_hold(tmp_path: Path, capsys) -> None:
+    plan = two_tiny_chunks(tmp_path)
     argv = ["--plan", str(plan), "next", "--chunk", "first", "second", "--budget-s", "60"]
     argv += ["--min-chunk-s", "120", "--out", str(tmp_path / "out"), "--root", str(tmp_path / "runs")]
     assert campaign.main(argv) == 0
@@ -111,13 +117,7 @@ def test_a_chunk_trains_with_next_and_lands_with_finish(tmp_path: Path) -> None:
 def test_chunks_trained_together_each_land_their_own_archive_and_report(tmp_path: Path, capsys) -> None:
     """--together: one launcher per chunk at once, each chunk's lines marked with its name (both chunks
     have a run ppo_s7), each chunk's archive and report as a chunk trained alone writes them."""
-    chunks = [
-        {"name": name, "task": "reach", "algos": ["ppo"], "seeds": [7], "iterations": 2, "num_envs": 8,
-         "solo_gpu_s": 1, "state": "todo"}
-        for name in ("first", "second")
-    ]  # fmt: skip
-    plan = tmp_path / "plan.json"
-    plan.write_text(json.dumps({"chunks": chunks}))
+    plan = two_tiny_chunks(tmp_path)
     out, root = tmp_path / "out", tmp_path / "runs"
     argv = ["--plan", str(plan), "next", "--chunk", "first", "second", "--together", "--budget-s", "300"]
     assert campaign.main([*argv, "--out", str(out), "--root", str(root)]) == 0
