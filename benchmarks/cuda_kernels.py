@@ -4,29 +4,37 @@ A bare GPU machine compiles every Warp kernel a run loads before the run's first
 of a lease idled 150–165 s of its 440–533 s (``gpu_samples`` in
 ``results/<task>/campaign_<task>_first_call.json``), a later call of the same lease, its cache warm,
 15–30 s. Warp's NVRTC compiles CUDA code for an architecture without a device, so this script builds
-each task's env on the CPU, steps it, and compiles every (module, block size) that the env loaded for
-sm_90 (H100 and H200) into the layout of the campaign's kernel cache:
+each task's env on the CPU, steps it, and compiles every module that the env launched for sm_90 (H100
+and H200), at the block size the same launch would have on a card, into the layout of the campaign's
+kernel cache:
 
     python benchmarks/cuda_kernels.py --out runs/campaign/kernels.tar.gz [--tasks lift repose]
 
+The block size matters because a module's cache name hashes it, and Warp runs every CPU launch at one
+thread a block: a launch that names no size gets 256 on a card, a tiled one the size it asks for. The
+modules the CPU itself loaded (block size 1) have names that no card looks up.
 The cache holds a cubin and a PTX file per module: Warp loads cubins when the card's driver is older than
 its NVRTC, PTX otherwise (the driver then translates it, which a warm cache does not spare). A chunk call
 carries the archive and ``campaign.py next --kernel-cache D`` unpacks it when D is empty. A module is found
-by a hash of its source and options; one that the GPU builds otherwise (tile kernels launched with other
-block sizes) has another hash there and compiles as before, so a stale or foreign entry is never loaded.
-The hashes do not depend on the interpreter: reach's and lift's 49 compiled modules had the same names
-under Python 3.11 (here) and 3.12 (the GPU machine's), each from a fresh Warp cache.
+by a hash of its source and options; kernels that MuJoCo-Warp builds only on a card (its conditional-graph
+solver loop, blocks sized from the card's occupancy) and launches whose CPU path asks for another size are
+not covered and compile there as before; a stale or foreign entry is never loaded.
+The hashes do not depend on the interpreter: reach's and lift's modules had the same names under Python
+3.11 (here) and 3.12 (the GPU machine's), each from a fresh Warp cache.
 Torch's compiled env step (Triton) still compiles on the card.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import inspect
 import os
 import shutil
 import tarfile
 import tempfile
 import time
+from collections.abc import Iterator
 
 import torch
 import warp
@@ -42,22 +50,62 @@ STEPS = 8
 """Env steps per task: the first loads the step's kernels, resets included (they run masked every step)."""
 
 
-def load_task_kernels(task: str, num_envs: int) -> None:
-    """Build ``task``'s training env on the CPU and step it with random actions, so that Warp loads every
-    kernel of its physics, sensors, terrain and resets."""
-    env = tasks.make_env(task, num_envs, device="cpu", seed=0)
-    generator = torch.Generator().manual_seed(0)
-    for _ in range(STEPS):
-        env.step(torch.randn(num_envs, env.num_actions, generator=generator))
+CUDA_DEFAULT_BLOCK_DIM = 256
+"""The block size Warp gives a CUDA launch that names none or a non-positive one (a CPU launch gets 1)."""
+
+Variant = tuple[warp_context.Module, int]
+"""A module and the block size it is compiled for: Warp's unit of compilation and of its kernel cache."""
 
 
-def loaded_modules() -> list[tuple[warp_context.Module, int]]:
-    """Every (module, block size) loaded in this process so far."""
-    return [
-        (module, block_dim)
-        for module in warp_context.user_modules.values()
-        for (_, block_dim) in list(module.execs)
-    ]
+def cuda_block_dim(requested: int | None) -> int:
+    """The block size a launch asking for ``requested`` runs with on a CUDA device."""
+    return requested if requested is not None and requested > 0 else CUDA_DEFAULT_BLOCK_DIM
+
+
+@contextlib.contextmanager
+def recording_cuda_variants() -> Iterator[set[Variant]]:
+    """Record, for every Warp launch made inside the block, the (module, block size) that the same launch
+    would load on a card. The launch itself runs unchanged on its own device."""
+    variants: set[Variant] = set()
+    originals = (warp_context.launch, warp_context.launch_tiled)
+    launch_arguments = inspect.signature(originals[0])
+    inside_tiled = False
+
+    def launch(*args, **kwargs):
+        if not inside_tiled:
+            bound = launch_arguments.bind(*args, **kwargs)
+            variants.add((bound.arguments["kernel"].module, cuda_block_dim(bound.arguments.get("block_dim"))))
+        return originals[0](*args, **kwargs)
+
+    def launch_tiled(*args, **kwargs):
+        nonlocal inside_tiled
+        kernel = kwargs["kernel"] if "kernel" in kwargs else args[0]
+        variants.add((kernel.module, cuda_block_dim(kwargs.get("block_dim"))))
+        inside_tiled = True
+        try:
+            return originals[1](*args, **kwargs)
+        finally:
+            inside_tiled = False
+
+    # ``wp.launch`` for callers, the module's own name for ``launch_tiled``'s call into it
+    for owner in (warp, warp_context):
+        owner.launch, owner.launch_tiled = launch, launch_tiled
+    try:
+        yield variants
+    finally:
+        for owner in (warp, warp_context):
+            owner.launch, owner.launch_tiled = originals
+
+
+def load_task_kernels(task: str, num_envs: int) -> set[Variant]:
+    """Build ``task``'s training env on the CPU and step it with random actions, so that Warp launches every
+    kernel of its physics, sensors, terrain and resets; return the variants those launches load on a card."""
+    with recording_cuda_variants() as variants:
+        env = tasks.make_env(task, num_envs, device="cpu", seed=0)
+        generator = torch.Generator().manual_seed(0)
+        for _ in range(STEPS):
+            env.step(torch.randn(num_envs, env.num_actions, generator=generator))
+    return variants
 
 
 def compile_for_cuda(module: warp_context.Module, block_dim: int, cache: str) -> list[str]:
@@ -112,8 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         done: set[str] = set()
         for task in args.tasks:
             start = time.time()
-            load_task_kernels(task, args.num_envs)
-            fresh = [(m, b) for m, b in loaded_modules() if m.get_module_identifier(block_dim=b) not in done]
+            variants = load_task_kernels(task, args.num_envs)
+            fresh = [(m, b) for m, b in variants if m.get_module_identifier(block_dim=b) not in done]
             refused = 0
             for module, block_dim in fresh:
                 refused += bool(compile_for_cuda(module, block_dim, cache))

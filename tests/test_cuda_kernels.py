@@ -23,14 +23,51 @@ def doubled(values: wp.array(dtype=float)):  # type: ignore[valid-type]
     values[i] = 2.0 * values[i]
 
 
-def test_a_loaded_module_compiles_for_sm90_where_the_gpu_looks_and_travels_in_the_campaign_archive(
+TILE = 32
+
+
+@wp.kernel
+def row_sums(values: wp.array2d(dtype=float), sums: wp.array(dtype=float)):  # type: ignore[valid-type]
+    row, _ = wp.tid()
+    tile = wp.tile_load(values[row], shape=TILE)
+    wp.tile_store(sums, wp.tile_sum(tile), offset=row)
+
+
+def test_a_cpu_launch_records_the_block_size_the_same_launch_has_on_a_card() -> None:
+    values = wp.ones(4, dtype=float, device="cpu")
+    rows = wp.ones((3, TILE), dtype=float, device="cpu")
+    sums = wp.zeros(3, dtype=float, device="cpu")
+    with cuda_kernels.recording_cuda_variants() as variants:
+        wp.launch(doubled, dim=4, inputs=[values], device="cpu")
+        wp.launch_tiled(row_sums, dim=[3], inputs=[rows], outputs=[sums], block_dim=TILE, device="cpu")
+    # The launches ran, on the CPU, at its one thread a block
+    assert values.numpy().tolist() == [2.0] * 4 and sums.numpy().tolist() == [float(TILE)] * 3
+    assert {b for (_, b) in doubled.module.execs} == {1}
+    # What a card loads: Warp's default block size for the plain launch, the requested one for the tiled
+    assert variants == {(doubled.module, cuda_kernels.CUDA_DEFAULT_BLOCK_DIM), (row_sums.module, TILE)}
+    # and the CPU's own variant has another cache name, which no card would look up
+    assert doubled.module.get_module_identifier(block_dim=1) != doubled.module.get_module_identifier(
+        block_dim=cuda_kernels.CUDA_DEFAULT_BLOCK_DIM
+    )
+    # Launches after the block are not recorded, and Warp's own functions are back
+    wp.launch(doubled, dim=4, inputs=[values], device="cpu")
+    assert len(variants) == 2 and wp.launch.__module__ == "warp._src.context"
+
+
+def test_a_tiled_module_compiles_for_sm90_at_its_card_block_size(tmp_path: Path) -> None:
+    assert cuda_kernels.compile_for_cuda(row_sums.module, TILE, str(tmp_path)) == []
+    identifier = row_sums.module.get_module_identifier(block_dim=TILE)
+    assert (tmp_path / identifier / f"{identifier}.sm90.cubin").read_bytes().startswith(b"\x7fELF")
+
+
+def test_a_launched_module_compiles_for_sm90_where_the_gpu_looks_and_travels_in_the_campaign_archive(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     values = wp.ones(4, dtype=float, device="cpu")
-    wp.launch(doubled, dim=4, inputs=[values], device="cpu")
-    assert values.numpy().tolist() == [2.0] * 4
+    with cuda_kernels.recording_cuda_variants() as variants:
+        wp.launch(doubled, dim=4, inputs=[values], device="cpu")
     module = doubled.module
-    (block_dim,) = [b for m, b in cuda_kernels.loaded_modules() if m is module]
+    (block_dim,) = [b for m, b in variants if m is module]
 
     cache = tmp_path / "compiled"
     assert cuda_kernels.compile_for_cuda(module, block_dim, str(cache)) == []
