@@ -199,8 +199,26 @@ def pack_kernel_cache(root: str, out: str) -> str:
             if os.path.isdir(os.path.join(root, folder)):
                 archive.add(os.path.join(root, folder), arcname=folder)
     os.replace(path + ".tmp", path)
-    print(f"kernel cache: wrote {path} ({os.path.getsize(path) / 2**20:.1f} MiB)", flush=True)
+    carried, compiled = warp_module_census(os.path.join(root, KERNEL_CACHE_DIRS["WARP_CACHE_PATH"]))
+    print(
+        f"kernel cache: wrote {path} ({os.path.getsize(path) / 2**20:.1f} MiB); Warp modules compiled on "
+        f"this machine: {compiled}, carried in and not compiled again: {carried}",
+        flush=True,
+    )
     return path
+
+
+def warp_module_census(warp_cache: str) -> tuple[int, int]:
+    """(carried, compiled) Warp modules under ``warp_cache``: a module Warp compiles leaves its CUDA source
+    beside the binary, and the carried archives hold none, so a folder without one was loaded as it came."""
+    carried = compiled = 0
+    for _, _, files in os.walk(warp_cache):
+        if any(file.endswith((".cubin", ".ptx")) for file in files):
+            if any(file.endswith(".cu") for file in files):
+                compiled += 1
+            else:
+                carried += 1
+    return carried, compiled
 
 
 def train_chunks(args: argparse.Namespace) -> int:

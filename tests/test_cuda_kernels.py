@@ -98,6 +98,9 @@ def test_a_launched_module_compiles_for_sm90_where_the_gpu_looks_and_travels_in_
     assert warp_cache.parent == Path(os.environ["WARP_CACHE_PATH"]).resolve()
     for name in (cubin_name, ptx_name, f"{identifier}.meta"):
         assert (warp_cache / identifier / name).is_file(), name
+    # What a chunk call reports of its cache: compiled here (source beside the binary) or carried in
+    assert campaign.warp_module_census(str(cache)) == (0, 1)
+    assert campaign.warp_module_census(str(root)) == (1, 0)
 
     # A later run adds its modules to what the archive already holds
     other = tmp_path / "other"
