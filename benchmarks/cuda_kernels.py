@@ -35,6 +35,7 @@ import tarfile
 import tempfile
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import torch
 import warp
@@ -88,13 +89,17 @@ def recording_cuda_variants() -> Iterator[set[Variant]]:
             inside_tiled = False
 
     # ``wp.launch`` for callers, the module's own name for ``launch_tiled``'s call into it
-    for owner in (warp, warp_context):
-        owner.launch, owner.launch_tiled = launch, launch_tiled
+    owners: tuple[Any, ...] = (warp, warp_context)
+
+    def install(launch_function: Any, launch_tiled_function: Any) -> None:
+        for owner in owners:
+            owner.launch, owner.launch_tiled = launch_function, launch_tiled_function
+
+    install(launch, launch_tiled)
     try:
         yield variants
     finally:
-        for owner in (warp, warp_context):
-            owner.launch, owner.launch_tiled = originals
+        install(*originals)
 
 
 def load_task_kernels(task: str, num_envs: int) -> set[Variant]:

@@ -1,3 +1,5 @@
+# Warp kernels unpack wp.tid() and take tiles in ways mypy cannot type (Warp compiles them, not Python):
+# mypy: disable-error-code="misc,arg-type"
 """CUDA kernels compiled ahead of time on the CPU (``benchmarks/cuda_kernels.py``): each lands where Warp's
 loader on a GPU looks for it, in the archive layout that the campaign's chunk calls unpack."""
 
