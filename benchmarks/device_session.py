@@ -112,10 +112,11 @@ PROFILES: dict[str, tuple[Step, ...]] = {
     ),
     "gpu-tests": (
         # pytest comes with the wheels: ../shared/tools/device-wheels pytest==9.2.0 pluggy==1.7.0
-        # iniconfig==2.3.1 packaging==26.4 pygments==2.21.0
+        # iniconfig==2.3.1 packaging==26.4 pygments==2.21.0; not pytest-xdist, so the CPU suite's
+        # parallel workers (addopts) are replaced: one process, the tests sharing one card in turn
         Step(
             "pytest",
-            (PYTHON, "-m", "pytest", "-m", "gpu", "-p", "no:cacheprovider", "-q",
+            (PYTHON, "-m", "pytest", "-o", "addopts=-ra", "-m", "gpu", "-p", "no:cacheprovider", "-q",
              "--junitxml={out}/gpu_tests.xml"),
             1.0,
         ),

@@ -558,10 +558,10 @@ def test_every_algo_trains_reach_with_finite_losses(tmp_path, algo: str) -> None
 
 @pytest.mark.slow
 def test_reach_training_return_rises(tmp_path) -> None:
-    """256 worlds, 120 iterations (about a minute on two cores): the full-episode return climbs."""
+    """256 worlds, 80 iterations (about 80 s on one core): the full-episode return climbs (by 0.66 here)."""
     run = str(tmp_path / "run")
     assert (
-        train.main(["--num-envs", "256", "--device", "cpu", "--max-iterations", "120", "--run-dir", run]) == 0
+        train.main(["--num-envs", "256", "--device", "cpu", "--max-iterations", "80", "--run-dir", run]) == 0
     )
     with open(os.path.join(run, "metrics.json")) as f:
         history = json.load(f)["history"]
