@@ -69,6 +69,9 @@ KERNEL_CACHE_DIRS = {
     "TORCHINDUCTOR_CACHE_DIR": "inductor",
 }
 """The environment variable each compiler reads its cache folder from, and that folder in --kernel-cache."""
+WARP_SOURCES = (".cu", ".cpp")
+"""What Warp writes beside a module's binary when it compiles one. Loading needs only the binary and its
+.meta, so the kernel archives leave these out, and a module folder holding one was compiled on the machine."""
 KERNELS_ARCHIVE = "kernels.tar.gz"
 """The cache as a call writes it to --out, and as the next lease carries it (runs/campaign/kernels.tar.gz):
 a bare machine otherwise compiles every model's kernels again, 2-3 of a chunk call's first minutes."""
@@ -194,12 +197,18 @@ def use_kernel_cache(root: str, carried: str) -> None:
 def pack_kernel_cache(root: str, out: str) -> str:
     """Write the kernel cache to ``out/kernels.tar.gz`` (through a temporary name) and say its size."""
     path = os.path.join(out, KERNELS_ARCHIVE)
+    warp_folder = KERNEL_CACHE_DIRS["WARP_CACHE_PATH"]
+
+    def without_warp_sources(member: tarfile.TarInfo) -> tarfile.TarInfo | None:
+        source = member.name.startswith(warp_folder + "/") and member.name.endswith(WARP_SOURCES)
+        return None if source else member
+
     with tarfile.open(path + ".tmp", "w:gz") as archive:
         for folder in KERNEL_CACHE_DIRS.values():
             if os.path.isdir(os.path.join(root, folder)):
-                archive.add(os.path.join(root, folder), arcname=folder)
+                archive.add(os.path.join(root, folder), arcname=folder, filter=without_warp_sources)
     os.replace(path + ".tmp", path)
-    carried, compiled = warp_module_census(os.path.join(root, KERNEL_CACHE_DIRS["WARP_CACHE_PATH"]))
+    carried, compiled = warp_module_census(os.path.join(root, warp_folder))
     print(
         f"kernel cache: wrote {path} ({os.path.getsize(path) / 2**20:.1f} MiB); Warp modules compiled on "
         f"this machine: {compiled}, carried in and not compiled again: {carried}",
@@ -209,12 +218,12 @@ def pack_kernel_cache(root: str, out: str) -> str:
 
 
 def warp_module_census(warp_cache: str) -> tuple[int, int]:
-    """(carried, compiled) Warp modules under ``warp_cache``: a module Warp compiles leaves its CUDA source
-    beside the binary, and the carried archives hold none, so a folder without one was loaded as it came."""
+    """(carried, compiled) Warp modules under ``warp_cache``: a folder with a source beside its binary was
+    compiled here (the archives carry none, ``WARP_SOURCES``), one without was loaded as it came."""
     carried = compiled = 0
     for _, _, files in os.walk(warp_cache):
         if any(file.endswith((".cubin", ".ptx")) for file in files):
-            if any(file.endswith(".cu") for file in files):
+            if any(file.endswith(WARP_SOURCES) for file in files):
                 compiled += 1
             else:
                 carried += 1

@@ -19,8 +19,9 @@ carries the archive and ``campaign.py next --kernel-cache D`` unpacks it when D 
 by a hash of its source and options; kernels that MuJoCo-Warp builds only on a card (its conditional-graph
 solver loop, blocks sized from the card's occupancy) and launches whose CPU path asks for another size are
 not covered and compile there as before; a stale or foreign entry is never loaded.
-The hashes do not depend on the interpreter: reach's and lift's modules had the same names under Python
-3.11 (here) and 3.12 (the GPU machine's), each from a fresh Warp cache.
+The hashes do not depend on the interpreter: reach's and lift's modules, at the CPU's block size, had the
+same names under Python 3.11 (here) and 3.12 (the GPU machine's), each from a fresh Warp cache; nor on the
+number of worlds (each task's names the same at 4 and 64).
 Torch's compiled env step (Triton) still compiles on the card.
 """
 
@@ -37,6 +38,7 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+import campaign  # benchmarks/campaign.py, beside this file
 import torch
 import warp
 from warp._src import context as warp_context
@@ -115,7 +117,7 @@ def load_task_kernels(task: str, num_envs: int) -> set[Variant]:
 
 def compile_for_cuda(module: warp_context.Module, block_dim: int, cache: str) -> list[str]:
     """Compile one module for sm_90 as cubin and PTX into ``cache`` as Warp's kernel cache lays it out;
-    return the formats that failed (tile kernels whose CPU block size NVRTC's math libraries refuse)."""
+    return the formats that NVRTC refused (none for the four tasks at their card block sizes)."""
     folder = os.path.join(cache, module.get_module_identifier(block_dim=block_dim))
     failed = []
     for use_ptx in (False, True):
@@ -139,7 +141,7 @@ def pack(cache: str, path: str, merge: bool) -> None:
         target = os.path.join(staging, "warp", warp.config.version)
         for name in os.listdir(cache):
             for file in os.listdir(os.path.join(cache, name)):
-                if not file.endswith((".cu", ".cpp")):
+                if not file.endswith(campaign.WARP_SOURCES):
                     os.makedirs(os.path.join(target, name), exist_ok=True)
                     shutil.copy2(os.path.join(cache, name, file), os.path.join(target, name, file))
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)

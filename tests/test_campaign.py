@@ -162,7 +162,9 @@ def test_the_kernel_cache_goes_back_and_forth_between_leases(
     campaign.use_kernel_cache(str(first), str(tmp_path / "nothing_carried.tar.gz"))
     assert os.environ["WARP_CACHE_PATH"] == str(first / "warp")
     (first / "warp" / "module.cubin").write_bytes(b"\x7fELF kernels")
+    (first / "warp" / "module.cu").write_text("// what Warp compiled it from")
     (first / "inductor" / "graph.py").write_text("compiled")
+    assert campaign.warp_module_census(str(first / "warp")) == (0, 1)
     carried = Path(campaign.pack_kernel_cache(str(first), str(out)))
     assert carried.name == "kernels.tar.gz" and not list(out.glob("*.tmp"))
 
@@ -170,6 +172,9 @@ def test_the_kernel_cache_goes_back_and_forth_between_leases(
     campaign.use_kernel_cache(str(second), str(carried))
     assert (second / "warp" / "module.cubin").read_bytes() == b"\x7fELF kernels"
     assert (second / "inductor" / "graph.py").read_text() == "compiled"
+    # Warp's sources stay behind, so the next lease counts the module as carried in, not compiled there
+    assert not (second / "warp" / "module.cu").exists()
+    assert campaign.warp_module_census(str(second / "warp")) == (1, 0)
     assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == str(second / "inductor")
     (second / "warp" / "module.cubin").write_bytes(b"newer")
     campaign.use_kernel_cache(str(second), str(carried))  # the lease's next call: its cache is not empty
