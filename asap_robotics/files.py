@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import os
+import tarfile
+from collections.abc import Callable, Iterable
 from datetime import datetime
 from typing import Any
 
@@ -62,6 +64,22 @@ def write_json(path: str, data: Any) -> None:
     tmp = f"{path}.tmp"
     with open(tmp, "w") as f:
         json.dump(data, f, indent=2)
+    os.replace(tmp, path)
+
+
+def write_tar_gz(
+    path: str,
+    members: Iterable[tuple[str, str]],
+    keep: Callable[[tarfile.TarInfo], tarfile.TarInfo | None] | None = None,
+) -> None:
+    """Write a gzipped tar to ``path`` through a temporary file and a rename, so that an interrupted write
+    leaves the old archive whole. ``members`` are (file or folder, its name in the archive) pairs, folders
+    added with all they hold; ``keep`` is tarfile's filter (None for a member drops it)."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp"
+    with tarfile.open(tmp, "w:gz") as archive:
+        for source, name in members:
+            archive.add(source, arcname=name, filter=keep)
     os.replace(tmp, path)
 
 

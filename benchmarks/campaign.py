@@ -51,7 +51,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from asap_robotics.files import portable_path, read_json, write_json  # noqa: E402 (light: no torch)
+from asap_robotics.files import portable_path, read_json, write_json, write_tar_gz  # noqa: E402 (light: no torch)
 from asap_robotics.run_folder import RUN_FILES, read_metrics  # noqa: E402
 
 PLAN = os.path.join(ROOT, "results", "campaign.json")
@@ -203,11 +203,9 @@ def pack_kernel_cache(root: str, out: str) -> str:
         source = member.name.startswith(warp_folder + "/") and member.name.endswith(WARP_SOURCES)
         return None if source else member
 
-    with tarfile.open(path + ".tmp", "w:gz") as archive:
-        for folder in KERNEL_CACHE_DIRS.values():
-            if os.path.isdir(os.path.join(root, folder)):
-                archive.add(os.path.join(root, folder), arcname=folder, filter=without_warp_sources)
-    os.replace(path + ".tmp", path)
+    folders = [(os.path.join(root, name), name) for name in KERNEL_CACHE_DIRS.values()]
+    present = [(folder, name) for folder, name in folders if os.path.isdir(folder)]
+    write_tar_gz(path, present, keep=without_warp_sources)
     carried, compiled = warp_module_census(os.path.join(root, warp_folder))
     print(
         f"kernel cache: wrote {path} ({os.path.getsize(path) / 2**20:.1f} MiB); Warp modules compiled on "

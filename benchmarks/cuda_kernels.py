@@ -45,6 +45,7 @@ from warp._src import context as warp_context
 
 import tasks
 from asap_robotics import cli
+from asap_robotics.files import write_tar_gz
 
 ARCH = 90
 """sm_90: the H100's and the H200's."""
@@ -144,11 +145,8 @@ def pack(cache: str, path: str, merge: bool) -> None:
                 if not file.endswith(campaign.WARP_SOURCES):
                     os.makedirs(os.path.join(target, name), exist_ok=True)
                     shutil.copy2(os.path.join(cache, name, file), os.path.join(target, name, file))
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        with tarfile.open(path + ".tmp", "w:gz") as archive:
-            for folder in sorted(os.listdir(staging)):
-                archive.add(os.path.join(staging, folder), arcname=folder)
-        os.replace(path + ".tmp", path)
+        folders = sorted(os.listdir(staging))
+        write_tar_gz(path, [(os.path.join(staging, folder), folder) for folder in folders])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -45,7 +45,7 @@ from typing import IO, Any
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from asap_robotics.files import checkpoint_iteration, checkpoint_names, write_json  # noqa: E402 (these two are light: no torch, no MuJoCo)
+from asap_robotics.files import checkpoint_iteration, checkpoint_names, write_json, write_tar_gz  # noqa: E402 (light: no torch, no MuJoCo)
 from asap_robotics.rl.config import ALGORITHMS  # noqa: E402
 from asap_robotics.run_folder import RUN_FILES, read_metrics  # noqa: E402
 
@@ -220,17 +220,14 @@ def unpack(archive: str, root: str) -> None:
 
 def pack(root: str, runs: list[Run], archive: str) -> None:
     """Write ``archive`` (tar.gz, run folders at its top): each run's newest checkpoint and ARCHIVED_FILES."""
-    os.makedirs(os.path.dirname(os.path.abspath(archive)), exist_ok=True)
-    tmp = f"{archive}.tmp"
-    with tarfile.open(tmp, "w:gz") as tar:
-        for run in runs:
-            newest = newest_checkpoint(run.directory)
-            names = [newest[1]] if newest else []
-            names += [name for name in ARCHIVED_FILES if os.path.isfile(os.path.join(run.directory, name))]
-            for name in names:
-                tar.add(os.path.join(run.directory, name), arcname=f"{run.name}/{name}")
-        tar.add(os.path.join(root, "status.json"), arcname="status.json")
-    os.replace(tmp, archive)
+    members = []
+    for run in runs:
+        newest = newest_checkpoint(run.directory)
+        names = [newest[1]] if newest else []
+        names += [name for name in ARCHIVED_FILES if os.path.isfile(os.path.join(run.directory, name))]
+        members += [(os.path.join(run.directory, name), f"{run.name}/{name}") for name in names]
+    members.append((os.path.join(root, "status.json"), "status.json"))
+    write_tar_gz(archive, members)
     print(f"wrote {archive} ({os.path.getsize(archive) / 1e6:.1f} MB)", flush=True)
 
 

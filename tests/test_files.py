@@ -1,0 +1,44 @@
+"""Result files are written whole or not at all."""
+
+from __future__ import annotations
+
+import tarfile
+
+import pytest
+
+from asap_robotics.files import write_tar_gz
+
+
+def test_a_tar_written_holds_its_members_under_their_names_and_the_filter_drops_some(tmp_path) -> None:
+    folder = tmp_path / "cache"
+    (folder / "module").mkdir(parents=True)
+    (folder / "module" / "kernel.cubin").write_bytes(b"binary")
+    (folder / "module" / "kernel.cu").write_text("source")
+    (tmp_path / "status.json").write_text("{}")
+    path = tmp_path / "out" / "archive.tar.gz"
+
+    def without_sources(member: tarfile.TarInfo) -> tarfile.TarInfo | None:
+        return None if member.name.endswith(".cu") else member
+
+    members = [(str(folder), "warp"), (str(tmp_path / "status.json"), "status.json")]
+    write_tar_gz(str(path), members, keep=without_sources)
+
+    with tarfile.open(path) as archive:
+        files = {member.name for member in archive.getmembers() if member.isfile()}
+        assert files == {"warp/module/kernel.cubin", "status.json"}
+        assert archive.extractfile("warp/module/kernel.cubin").read() == b"binary"
+    assert not (tmp_path / "out" / "archive.tar.gz.tmp").exists()
+
+
+def test_a_write_that_fails_midway_leaves_the_old_archive_whole(tmp_path) -> None:
+    first = tmp_path / "first.txt"
+    first.write_text("kept")
+    path = tmp_path / "archive.tar.gz"
+    write_tar_gz(str(path), [(str(first), "first.txt")])
+
+    with pytest.raises(FileNotFoundError):
+        write_tar_gz(str(path), [(str(first), "first.txt"), (str(tmp_path / "missing.txt"), "missing.txt")])
+
+    with tarfile.open(path) as archive:
+        assert archive.getnames() == ["first.txt"]
+        assert archive.extractfile("first.txt").read() == b"kept"
