@@ -9,6 +9,12 @@ import pytest
 from asap_robotics.files import write_tar_gz
 
 
+def member_bytes(archive: tarfile.TarFile, name: str) -> bytes:
+    member = archive.extractfile(name)
+    assert member is not None, f"{name} is not a file in the archive"
+    return member.read()
+
+
 def test_a_tar_written_holds_its_members_under_their_names_and_the_filter_drops_some(tmp_path) -> None:
     folder = tmp_path / "cache"
     (folder / "module").mkdir(parents=True)
@@ -26,7 +32,7 @@ def test_a_tar_written_holds_its_members_under_their_names_and_the_filter_drops_
     with tarfile.open(path) as archive:
         files = {member.name for member in archive.getmembers() if member.isfile()}
         assert files == {"warp/module/kernel.cubin", "status.json"}
-        assert archive.extractfile("warp/module/kernel.cubin").read() == b"binary"
+        assert member_bytes(archive, "warp/module/kernel.cubin") == b"binary"
     assert not (tmp_path / "out" / "archive.tar.gz.tmp").exists()
 
 
@@ -41,4 +47,4 @@ def test_a_write_that_fails_midway_leaves_the_old_archive_whole(tmp_path) -> Non
 
     with tarfile.open(path) as archive:
         assert archive.getnames() == ["first.txt"]
-        assert archive.extractfile("first.txt").read() == b"kept"
+        assert member_bytes(archive, "first.txt") == b"kept"
