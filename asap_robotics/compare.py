@@ -56,7 +56,7 @@ from asap_robotics.evaluate import (
     save_report,
     settings,
 )
-from asap_robotics.files import checkpoint_names, portable_path, write_json
+from asap_robotics.files import atomic_output, checkpoint_names, portable_path, write_json
 from asap_robotics.rl.config import ALGORITHMS, METHODS, PPOConfig
 from asap_robotics.rl.runner import latest_checkpoint, read_checkpoint
 from asap_robotics.run_folder import read_metrics
@@ -299,6 +299,12 @@ def _runs(count: int) -> str:
     return f"{count} run" if count == 1 else f"{count} runs"
 
 
+def save_figure(figure: Any, path: str) -> None:
+    """Write ``figure`` to ``path``, atomically; matplotlib picks the format from the suffix."""
+    with atomic_output(path, suffix=os.path.splitext(path)[1]) as tmp:
+        figure.savefig(tmp, dpi=120)
+
+
 def plot_delta_a(
     groups: dict[str, list[RunResult]], joint: int, path: str, title: str, joint_label: str | None = None
 ) -> None:
@@ -319,7 +325,7 @@ def plot_delta_a(
     axes.set_xlim(left=1)
     axes.set_ylim(bottom=0)
     axes.legend()
-    figure.savefig(path, dpi=120)
+    save_figure(figure, path)
 
 
 def plot_spectra(groups: dict[str, list[RunResult]], path: str, title: str) -> None:
@@ -346,7 +352,7 @@ def plot_spectra(groups: dict[str, list[RunResult]], path: str, title: str) -> N
     axes.set_yscale("log")
     axes.set_title(title, fontsize=10)
     axes.legend()
-    figure.savefig(path, dpi=120)
+    save_figure(figure, path)
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
@@ -405,7 +411,7 @@ def plot_re_sm_scatter(
         "; hollow star: the paper's Table 4" if paper_results else ""
     )
     figure.suptitle(figure_title(protocol, note, width=140), fontsize=10)
-    figure.savefig(path, dpi=120)
+    save_figure(figure, path)
 
 
 # -------------------------------------------------------------------------------------------------------

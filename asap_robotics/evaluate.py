@@ -43,7 +43,7 @@ from asap_robotics import metrics
 from asap_robotics.cli import first_line
 from asap_robotics.config import EnvConfig
 from asap_robotics.env import Env
-from asap_robotics.files import move_into_superseded, portable_path, write_json
+from asap_robotics.files import atomic_output, move_into_superseded, portable_path, write_json
 from asap_robotics.rl.runner import Runner, latest_checkpoint
 from asap_robotics.run_folder import read_config
 from asap_robotics.sim import use_cpu_threads
@@ -436,16 +436,17 @@ def save_report(path: str, report: dict[str, Any], episodes: list[Episode]) -> N
         rewards[i, : e.length] = e.rewards
     npz = actions_path(path)
     report = {**report, "actions_file": os.path.basename(npz)}
-    # Written to temporary names first, then renamed: an interrupted run leaves no half report to reuse.
-    np.savez_compressed(
-        npz + ".tmp.npz",
-        actions=actions,
-        rewards=rewards,
-        lengths=np.array([e.length for e in episodes]),
-        worlds=np.array([e.world for e in episodes]),
-        indices=np.array([e.index for e in episodes]),
-    )
-    os.replace(npz + ".tmp.npz", npz)
+    # Written atomically, actions before the report: an interrupted run leaves no half report to reuse.
+    # numpy appends .npz to a name without it, so the temporary keeps that suffix.
+    with atomic_output(npz, suffix=".npz") as tmp:
+        np.savez_compressed(
+            tmp,
+            actions=actions,
+            rewards=rewards,
+            lengths=np.array([e.length for e in episodes]),
+            worlds=np.array([e.world for e in episodes]),
+            indices=np.array([e.index for e in episodes]),
+        )
     write_json(path, report)
 
 

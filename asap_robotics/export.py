@@ -19,6 +19,8 @@ from collections.abc import Iterator
 import torch
 from rsl_rl.models import MLPModel
 
+from asap_robotics.files import atomic_output
+
 ONNX_NAME = "policy.onnx"
 TORCHSCRIPT_NAME = "policy.pt"
 ONNX_OPSET = 18
@@ -46,8 +48,8 @@ def export_onnx(actor: MLPModel, path: str) -> None:
     (obs,) = model.get_dummy_inputs()
     # Two rows, so that the traced graph cannot specialize the batch dimension to 1.
     obs = obs.expand(2, -1).contiguous()
-    tmp = f"{path}.tmp.onnx"  # the exporter picks its writer from the suffix
-    with quiet_onnx_exporter():
+    # The exporter picks its writer from the suffix.
+    with atomic_output(path, suffix=".onnx") as tmp, quiet_onnx_exporter():
         torch.onnx.export(
             model,
             (obs,),
@@ -58,7 +60,6 @@ def export_onnx(actor: MLPModel, path: str) -> None:
             dynamic_shapes=({0: torch.export.Dim("batch")},),
             external_data=False,
         )
-    os.replace(tmp, path)
 
 
 def export_torchscript(actor: MLPModel, path: str) -> None:
@@ -69,9 +70,8 @@ def export_torchscript(actor: MLPModel, path: str) -> None:
             "ignore", message=".*torch.jit.script.* is deprecated", category=DeprecationWarning
         )
         scripted = torch.jit.script(actor.as_jit().to("cpu").eval())
-    tmp = f"{path}.tmp"
-    scripted.save(tmp)
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        scripted.save(tmp)
 
 
 def export_policy(actor: MLPModel, folder: str) -> tuple[str, str]:

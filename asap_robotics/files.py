@@ -3,10 +3,11 @@ file; reads fail in one line."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tarfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from datetime import datetime
 from typing import Any
 
@@ -58,13 +59,27 @@ def move_into_superseded(paths: list[str], parent: str) -> str:
     return folder
 
 
-def write_json(path: str, data: Any) -> None:
-    """Write ``data`` as indented JSON to ``path`` through a temporary file and a rename."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2)
+@contextlib.contextmanager
+def atomic_output(path: str, suffix: str = "") -> Iterator[str]:
+    """A temporary path beside ``path`` for a writer to fill, renamed onto ``path`` when the block ends and
+    deleted if it raises: a reader finds the old file or the new one, never half of one, and a failed write
+    leaves no stray temporary behind. ``suffix`` ends the temporary name, for writers that pick their format
+    from it (``.onnx``, ``.npz``)."""
+    tmp = f"{path}.tmp{suffix}"
+    try:
+        yield tmp
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
     os.replace(tmp, path)
+
+
+def write_json(path: str, data: Any) -> None:
+    """Write ``data`` as indented JSON to ``path``, atomically."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with atomic_output(path) as tmp, open(tmp, "w") as f:
+        json.dump(data, f, indent=2)
 
 
 def write_tar_gz(
@@ -72,15 +87,13 @@ def write_tar_gz(
     members: Iterable[tuple[str, str]],
     keep: Callable[[tarfile.TarInfo], tarfile.TarInfo | None] | None = None,
 ) -> None:
-    """Write a gzipped tar to ``path`` through a temporary file and a rename, so that an interrupted write
-    leaves the old archive whole. ``members`` are (file or folder, its name in the archive) pairs, folders
+    """Write a gzipped tar to ``path``, atomically, so that an interrupted write leaves the old archive
+    whole. ``members`` are (file or folder, its name in the archive) pairs, folders
     added with all they hold; ``keep`` is tarfile's filter (None for a member drops it)."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp"
-    with tarfile.open(tmp, "w:gz") as archive:
+    with atomic_output(path) as tmp, tarfile.open(tmp, "w:gz") as archive:
         for source, name in members:
             archive.add(source, arcname=name, filter=keep)
-    os.replace(tmp, path)
 
 
 def read_json(path: str) -> Any:

@@ -27,6 +27,7 @@ import numpy as np
 
 from asap_robotics.camera import Camera
 from asap_robotics.cli import first_line
+from asap_robotics.files import atomic_output
 from asap_robotics.markers import Marker
 
 if TYPE_CHECKING:
@@ -273,8 +274,11 @@ def video_writer(path: str, fps: float, quality: float = 7.0) -> Iterator[Any]:
     if not 1.0 <= quality <= 10.0:
         raise ValueError(f"video quality {quality} must lie between 1 and 10")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    writer = imageio.get_writer(path, fps=fps, codec="libx264", quality=quality, macro_block_size=2)
-    try:
-        yield writer
-    finally:
-        writer.close()
+    # Atomic, so that an interrupted render keeps the video it was replacing; imageio picks the container
+    # from the suffix.
+    with atomic_output(path, suffix=os.path.splitext(path)[1]) as tmp:
+        writer = imageio.get_writer(tmp, fps=fps, codec="libx264", quality=quality, macro_block_size=2)
+        try:
+            yield writer
+        finally:
+            writer.close()

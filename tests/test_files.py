@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import pathlib
 import tarfile
 
 import pytest
 
-from asap_robotics.files import write_tar_gz
+from asap_robotics.files import atomic_output, read_json, write_json, write_tar_gz
 
 
 def member_bytes(archive: tarfile.TarFile, name: str) -> bytes:
@@ -48,3 +49,25 @@ def test_a_write_that_fails_midway_leaves_the_old_archive_whole(tmp_path) -> Non
     with tarfile.open(path) as archive:
         assert archive.getnames() == ["first.txt"]
         assert member_bytes(archive, "first.txt") == b"kept"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["archive.tar.gz", "first.txt"]
+
+
+def test_a_json_that_cannot_be_encoded_keeps_the_old_file_and_leaves_no_temporary(tmp_path) -> None:
+    path = tmp_path / "report.json"
+    write_json(str(path), {"return": 1.0})
+
+    with pytest.raises(TypeError):
+        write_json(str(path), {"return": object()})
+
+    assert read_json(str(path)) == {"return": 1.0}
+    assert [p.name for p in tmp_path.iterdir()] == ["report.json"]
+
+
+def test_an_atomic_output_is_renamed_into_place_only_when_its_block_ends(tmp_path) -> None:
+    path = tmp_path / "policy.onnx"
+    with atomic_output(str(path), suffix=".onnx") as tmp:
+        assert tmp.endswith(".onnx") and tmp != str(path)
+        pathlib.Path(tmp).write_bytes(b"new")
+        assert not path.exists()
+    assert path.read_bytes() == b"new"
+    assert [p.name for p in tmp_path.iterdir()] == ["policy.onnx"]

@@ -55,6 +55,23 @@ def test_video_has_the_requested_frames_and_shows_the_scene(runs: dict[str, Path
         assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 20
 
 
+def test_an_interrupted_video_keeps_the_one_it_was_replacing(tmp_path: Path) -> None:
+    path = tmp_path / "clip.mp4"
+    black = np.zeros((16, 16, 3), np.uint8)
+    with render.video_writer(str(path), fps=10) as writer:
+        for _ in range(3):
+            writer.append_data(black)
+    before = path.read_bytes()
+
+    with pytest.raises(RuntimeError, match="stopped"), render.video_writer(str(path), fps=10) as writer:
+        writer.append_data(black + 255)
+        raise RuntimeError("stopped")
+
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["clip.mp4"]
+    assert len(imageio.mimread(path)) == 3
+
+
 def test_video_defaults_to_the_run_folder_and_tiles_worlds(runs: dict[str, Path]) -> None:
     argv = [str(runs["ppo"]), "--steps", "3", "--width", "160", "--height", "120", "--num-envs", "4"]
     assert play.main([*argv, "--tile", "4"]) == 0

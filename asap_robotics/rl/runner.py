@@ -31,7 +31,7 @@ from rsl_rl.utils.logger import Logger
 
 from asap_robotics.cli import first_line
 from asap_robotics.env import Env
-from asap_robotics.files import checkpoint_names
+from asap_robotics.files import atomic_output, checkpoint_names
 
 
 class TrainingInterrupted(Exception):
@@ -439,9 +439,8 @@ def release_checkpoint(source: str, target: str) -> None:
 
 def save_checkpoint(checkpoint: dict, path: str) -> None:
     """``torch.save`` through a temporary file and a rename: a reader never finds half a checkpoint."""
-    tmp = f"{path}.tmp"
-    torch.save(checkpoint, tmp)
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        torch.save(checkpoint, tmp)
 
 
 def read_checkpoint(path: str, map_location: str = "cpu") -> dict:

@@ -32,7 +32,7 @@ import numpy as np
 import tasks
 from asap_robotics import mdp
 from asap_robotics.config import EnvConfig, GaussianNoise, UniformNoise
-from asap_robotics.files import write_json
+from asap_robotics.files import atomic_output, write_json
 from asap_robotics.sensors import HeightScanConfig
 from asap_robotics.sim2sim.deploy import (
     BinaryJointPositionTerm,
@@ -233,9 +233,8 @@ def write_deployment(
     spec["source"] = source
     os.makedirs(folder, exist_ok=True)
     model_path = os.path.join(folder, MODEL_NAME)
-    tmp = f"{model_path}.tmp"
-    mujoco.mj_saveModel(model, tmp, None)
-    os.replace(tmp, model_path)
+    with atomic_output(model_path) as tmp:
+        mujoco.mj_saveModel(model, tmp, None)
     spec_path = os.path.join(folder, SPEC_NAME)
     write_json(spec_path, spec)
     return spec_path, model_path
