@@ -19,7 +19,8 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
         under CUDA's multi-process service, so that their kernels share the card instead of taking turns;
         it falls back to taking turns if the daemon does not serve a client.
     python benchmarks/campaign.py finish NAME --archive NAME.tar.gz [--report NAME.json]
-        here (the CPU is enough): unpack a finished chunk's archive into runs/campaign/NAME, release each run
+        here (the CPU is enough): unpack a finished chunk's archive into runs/campaign/NAME (a run folder
+        there from an earlier training of the chunk is moved aside to NAME/<run>.replaced), release each run
         (its checkpoint without the optimizer, config, metrics) into results/<task>/<algo>_s<seed>, compare
         every released run of the task's finished chunks at these iterations there (the paper's protocol,
         and with --broad, the default, the broad evaluation), and mark the chunk done in the plan with its
@@ -413,7 +414,7 @@ def finish_chunk(args: argparse.Namespace) -> int:
         raise ValueError(f"no archive {args.archive}; give the NAME.tar.gz a 'next' call wrote")
     root = args.root or os.path.join(ROOT, "runs", "campaign", name)
     os.makedirs(root, exist_ok=True)
-    seeds.unpack(args.archive, root)
+    seeds.unpack(args.archive, root, replace=True)
     short = {
         run: read_metrics(os.path.join(root, run)).get("iterations_done", 0)
         for run in run_names(chunk)

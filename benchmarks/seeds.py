@@ -198,8 +198,12 @@ def status(runs: list[Run], target: int, wall_s: float) -> dict[str, Any]:
     return {"wall_s": wall_s, "runs": rows}
 
 
-def unpack(archive: str, root: str) -> None:
-    """Extract the runs of ``archive`` (made by :func:`pack`) that ``root`` has not got as far."""
+def unpack(archive: str, root: str, replace: bool = False) -> None:
+    """Extract the runs of ``archive`` (made by :func:`pack`) that ``root`` has not got as far.
+
+    With ``replace`` the archive is the record of the runs (a finished chunk): a run folder in ``root``
+    that holds another training of the same algo and seed (a chunk trained again, its newest checkpoint
+    not the archive's) is moved aside to ``<name>.replaced`` rather than kept because it got as far."""
     with tarfile.open(archive) as tar:
         members = [m for m in tar.getmembers() if m.isfile()]
         by_run: dict[str, list[tarfile.TarInfo]] = {}
@@ -208,14 +212,49 @@ def unpack(archive: str, root: str) -> None:
             if len(parts) == 2:
                 by_run.setdefault(parts[0], []).append(member)
         for name, files in sorted(by_run.items()):
-            numbers = (checkpoint_iteration(m.name.split("/")[1]) for m in files)
-            archived = [n for n in numbers if n is not None]
+            numbered = ((checkpoint_iteration(m.name.split("/")[1]), m) for m in files)
+            checkpoints = {n: m for n, m in numbered if n is not None}
             here = newest_checkpoint(os.path.join(root, name))
-            if here is not None and archived and here[0] >= max(archived):
-                print(f"{name}: the root's model_{here[0]}.pt is as far as the archive's; kept", flush=True)
-                continue
+            if here is not None and checkpoints:
+                archived = max(checkpoints)
+                same = here[0] == archived and same_bytes(
+                    tar, checkpoints[archived], os.path.join(root, name, here[1])
+                )
+                if same:
+                    print(f"{name}: the root's model_{here[0]}.pt is the archive's; kept", flush=True)
+                    continue
+                if replace:
+                    aside = move_aside(os.path.join(root, name))
+                    print(f"{name}: the root held another training of it, moved to {aside}", flush=True)
+                elif here[0] >= archived:
+                    kept = f"{name}: the root's model_{here[0]}.pt is as far as the archive's; kept"
+                    print(kept, flush=True)
+                    continue
             tar.extractall(root, members=files, filter="data")
             print(f"{name}: unpacked from {archive}", flush=True)
+
+
+def same_bytes(tar: tarfile.TarFile, member: tarfile.TarInfo, path: str) -> bool:
+    """Whether the file at ``path`` holds exactly the archive member's bytes."""
+    if os.path.getsize(path) != member.size:
+        return False
+    archived = tar.extractfile(member)
+    assert archived is not None  # a regular file's member
+    with archived, open(path, "rb") as here:
+        while block := here.read(1 << 20):
+            if archived.read(len(block)) != block:
+                return False
+    return True
+
+
+def move_aside(folder: str) -> str:
+    """Rename ``folder`` to ``folder.replaced`` (``.replaced2``, ... when taken); returns the new path."""
+    aside, n = f"{folder}.replaced", 1
+    while os.path.exists(aside):
+        n += 1
+        aside = f"{folder}.replaced{n}"
+    os.rename(folder, aside)
+    return aside
 
 
 def pack(root: str, runs: list[Run], archive: str) -> None:

@@ -54,3 +54,36 @@ def test_runs_side_by_side_travel_as_an_archive_and_resume_from_it(tmp_path: Pat
     # Called again, nothing is left to train and nothing is started.
     assert seeds.main([*common, "--max-iterations", "2", "--root", str(second_root)]) == 0
     assert not os.path.exists(second_root / "ppo_s1" / "model_2.pt")
+
+
+def write_run(folder: Path, checkpoint: str, content: bytes) -> None:
+    folder.mkdir(parents=True)
+    (folder / checkpoint).write_bytes(content)
+    (folder / "metrics.json").write_text(json.dumps({"iterations_done": 2, "training": content.decode()}))
+
+
+def test_a_finished_chunk_trained_again_replaces_the_earlier_training_at_the_same_iteration(
+    tmp_path: Path,
+) -> None:
+    """A chunk trained again reaches the same model_N.pt as the runs its root still holds: finishing it
+    (replace) must land the archive's runs and move the earlier ones aside, not keep them because they got
+    as far; a resuming launcher (no replace) keeps a run it already has, and an identical copy is kept."""
+    seeds = launcher()
+    trained, root = tmp_path / "trained", tmp_path / "root"
+    write_run(trained / "ppo_s7", "model_1.pt", b"second training")
+    (trained / "status.json").write_text("{}")
+    archive = str(tmp_path / "chunk.tar.gz")
+    seeds.pack(str(trained), [seeds.Run("ppo", 7, str(trained / "ppo_s7"))], archive)
+
+    write_run(root / "ppo_s7", "model_1.pt", b"first training")
+    seeds.unpack(archive, str(root))
+    assert (root / "ppo_s7" / "model_1.pt").read_bytes() == b"first training"
+
+    seeds.unpack(archive, str(root), replace=True)
+    assert (root / "ppo_s7" / "model_1.pt").read_bytes() == b"second training"
+    assert json.loads((root / "ppo_s7" / "metrics.json").read_text())["training"] == "second training"
+    assert (root / "ppo_s7.replaced" / "model_1.pt").read_bytes() == b"first training"
+
+    seeds.unpack(archive, str(root), replace=True)  # the archive's own runs: nothing moves
+    assert (root / "ppo_s7" / "model_1.pt").read_bytes() == b"second training"
+    assert not (root / "ppo_s7.replaced2").exists()
