@@ -29,7 +29,8 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
 
 A chunk whose runs did not all reach their iterations in a lease stays todo; its archive, carried into the
 next lease as runs/campaign/NAME.tar.gz, lets the runs go on there. Each call also writes the kernels its
-runs compiled with --kernel-cache D (kernels.tar.gz: Warp's, Triton's and Inductor's caches); carried as
+runs compiled with --kernel-cache D (kernels.tar.gz: Warp's caches, and Triton's and Inductor's while the
+archive stays within the 16 MiB the device tool brings back); carried as
 runs/campaign/kernels.tar.gz, it spares the next lease the compiling. Before any lease has brought one back,
 ``python benchmarks/cuda_kernels.py --out runs/campaign/kernels.tar.gz`` compiles the Warp part on the CPU.
 """
@@ -76,6 +77,8 @@ WARP_SOURCES = (".cu", ".cpp")
 KERNELS_ARCHIVE = "kernels.tar.gz"
 """The cache as a call writes it to --out, and as the next lease carries it (runs/campaign/kernels.tar.gz):
 a bare machine otherwise compiles every model's kernels again, 2-3 of a chunk call's first minutes."""
+RETURNED_FILE_LIMIT = 16 * 2**20
+"""The largest file the device tool brings back from --out; a larger archive never reaches the next lease."""
 
 
 def load_plan(path: str = PLAN) -> dict[str, Any]:
@@ -195,8 +198,12 @@ def use_kernel_cache(root: str, carried: str) -> None:
         print(f"kernel cache: {carried} unpacked into {root}", flush=True)
 
 
-def pack_kernel_cache(root: str, out: str) -> str:
-    """Write the kernel cache to ``out/kernels.tar.gz`` (through a temporary name) and say its size."""
+def pack_kernel_cache(root: str, out: str, limit: int = RETURNED_FILE_LIMIT) -> str:
+    """Write the kernel cache to ``out/kernels.tar.gz`` (through a temporary name) and say its size.
+
+    Warp's modules are what a bare machine spends its minutes compiling; Triton's and Inductor's caches go
+    in too while the archive stays within ``limit``, and are left out when they would push it over, so that
+    the archive still comes back with every Warp module compiled on this machine."""
     path = os.path.join(out, KERNELS_ARCHIVE)
     warp_folder = KERNEL_CACHE_DIRS["WARP_CACHE_PATH"]
 
@@ -207,6 +214,14 @@ def pack_kernel_cache(root: str, out: str) -> str:
     folders = [(os.path.join(root, name), name) for name in KERNEL_CACHE_DIRS.values()]
     present = [(folder, name) for folder, name in folders if os.path.isdir(folder)]
     write_tar_gz(path, present, keep=without_warp_sources)
+    if os.path.getsize(path) > limit:
+        whole = os.path.getsize(path) / 2**20
+        write_tar_gz(path, [(f, n) for f, n in present if n == warp_folder], keep=without_warp_sources)
+        print(
+            f"kernel cache: with Triton's and Inductor's caches it was {whole:.1f} MiB, over the "
+            f"{limit / 2**20:.0f} MiB the device tool brings back; Warp's modules only",
+            flush=True,
+        )
     carried, compiled = warp_module_census(os.path.join(root, warp_folder))
     print(
         f"kernel cache: wrote {path} ({os.path.getsize(path) / 2**20:.1f} MiB); Warp modules compiled on "

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import tarfile
 from pathlib import Path
 
 import pytest
@@ -179,3 +180,24 @@ def test_the_kernel_cache_goes_back_and_forth_between_leases(
     (second / "warp" / "module.cubin").write_bytes(b"newer")
     campaign.use_kernel_cache(str(second), str(carried))  # the lease's next call: its cache is not empty
     assert (second / "warp" / "module.cubin").read_bytes() == b"newer"
+
+
+def test_the_kernel_archive_drops_the_torch_caches_rather_than_grow_past_what_comes_back(
+    tmp_path: Path,
+) -> None:
+    """An archive over the device tool's file limit never reaches the next lease, with the Warp modules
+    compiled in it: over the limit, Triton's and Inductor's caches stay behind and Warp's go."""
+    root, out = tmp_path / "cache", tmp_path / "out"
+    for folder in campaign.KERNEL_CACHE_DIRS.values():
+        (root / folder).mkdir(parents=True)
+    (root / "warp" / "module.cubin").write_bytes(b"\x7fELF kernels")
+    (root / "triton" / "kernel.bin").write_bytes(os.urandom(64 * 1024))  # does not compress
+    out.mkdir()
+    archive = campaign.pack_kernel_cache(str(root), str(out), limit=1024 * 1024)
+    with tarfile.open(archive) as tar:
+        assert {"warp/module.cubin", "triton/kernel.bin"} <= set(tar.getnames())
+    archive = campaign.pack_kernel_cache(str(root), str(out), limit=32 * 1024)
+    with tarfile.open(archive) as tar:
+        names = set(tar.getnames())
+    assert "warp/module.cubin" in names and not any(name.startswith("triton") for name in names)
+    assert os.path.getsize(archive) <= 32 * 1024 and not list(out.glob("*.tmp"))
