@@ -20,7 +20,7 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
         it falls back to taking turns if the daemon does not serve a client.
     python benchmarks/campaign.py finish NAME --archive NAME.tar.gz [--report NAME.json]
         here (the CPU is enough): unpack a finished chunk's archive into runs/campaign/NAME (a run folder
-        there from an earlier training of the chunk is moved aside to NAME/<run>.replaced), release each run
+        there from an earlier training of the chunk is moved into NAME/superseded_<date>/), release each run
         (its checkpoint without the optimizer, config, metrics) into results/<task>/<algo>_s<seed>, compare
         every released run of the task's finished chunks at these iterations there (the paper's protocol,
         and with --broad, the default, the broad evaluation), and mark the chunk done in the plan with its

@@ -45,7 +45,13 @@ from typing import IO, Any
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from asap_robotics.files import checkpoint_iteration, checkpoint_names, write_json, write_tar_gz  # noqa: E402 (light: no torch, no MuJoCo)
+from asap_robotics.files import (  # noqa: E402 (light: no torch, no MuJoCo)
+    checkpoint_iteration,
+    checkpoint_names,
+    move_into_superseded,
+    write_json,
+    write_tar_gz,
+)
 from asap_robotics.rl.config import ALGORITHMS  # noqa: E402
 from asap_robotics.run_folder import RUN_FILES, read_metrics  # noqa: E402
 
@@ -203,7 +209,8 @@ def unpack(archive: str, root: str, replace: bool = False) -> None:
 
     With ``replace`` the archive is the record of the runs (a finished chunk): a run folder in ``root``
     that holds another training of the same algo and seed (a chunk trained again, its newest checkpoint
-    not the archive's) is moved aside to ``<name>.replaced`` rather than kept because it got as far."""
+    not the archive's) is moved into a ``superseded_<date>`` folder of ``root`` rather than kept because it
+    got as far."""
     with tarfile.open(archive) as tar:
         members = [m for m in tar.getmembers() if m.isfile()]
         by_run: dict[str, list[tarfile.TarInfo]] = {}
@@ -224,8 +231,8 @@ def unpack(archive: str, root: str, replace: bool = False) -> None:
                     print(f"{name}: the root's model_{here[0]}.pt is the archive's; kept", flush=True)
                     continue
                 if replace:
-                    aside = move_aside(os.path.join(root, name))
-                    print(f"{name}: the root held another training of it, moved to {aside}", flush=True)
+                    aside = move_into_superseded([os.path.join(root, name)], root)
+                    print(f"{name}: the root held another training of it, moved into {aside}", flush=True)
                 elif here[0] >= archived:
                     kept = f"{name}: the root's model_{here[0]}.pt is as far as the archive's; kept"
                     print(kept, flush=True)
@@ -245,16 +252,6 @@ def same_bytes(tar: tarfile.TarFile, member: tarfile.TarInfo, path: str) -> bool
             if archived.read(len(block)) != block:
                 return False
     return True
-
-
-def move_aside(folder: str) -> str:
-    """Rename ``folder`` to ``folder.replaced`` (``.replaced2``, ... when taken); returns the new path."""
-    aside, n = f"{folder}.replaced", 1
-    while os.path.exists(aside):
-        n += 1
-        aside = f"{folder}.replaced{n}"
-    os.rename(folder, aside)
-    return aside
 
 
 def pack(root: str, runs: list[Run], archive: str) -> None:

@@ -82,8 +82,10 @@ def test_a_finished_chunk_trained_again_replaces_the_earlier_training_at_the_sam
     seeds.unpack(archive, str(root), replace=True)
     assert (root / "ppo_s7" / "model_1.pt").read_bytes() == b"second training"
     assert json.loads((root / "ppo_s7" / "metrics.json").read_text())["training"] == "second training"
-    assert (root / "ppo_s7.replaced" / "model_1.pt").read_bytes() == b"first training"
+    (superseded,) = root.glob("superseded_*")
+    assert (superseded / "ppo_s7" / "model_1.pt").read_bytes() == b"first training"
 
     seeds.unpack(archive, str(root), replace=True)  # the archive's own runs: nothing moves
     assert (root / "ppo_s7" / "model_1.pt").read_bytes() == b"second training"
-    assert not (root / "ppo_s7.replaced2").exists()
+    assert sorted(p.name for p in root.iterdir()) == ["ppo_s7", superseded.name]
+    assert os.listdir(superseded) == ["ppo_s7"]
