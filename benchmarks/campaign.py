@@ -29,9 +29,10 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
 
 A chunk whose runs did not all reach their iterations in a lease stays todo; its archive, carried into the
 next lease as runs/campaign/NAME.tar.gz, lets the runs go on there. Each call also writes the kernels its
-runs compiled with --kernel-cache D (kernels.tar.gz: Warp's caches, and Triton's and Inductor's while the
-archive stays within the 16 MiB the device tool brings back); carried as
-runs/campaign/kernels.tar.gz, it spares the next lease the compiling. Before any lease has brought one back,
+runs compiled with --kernel-cache D: kernels.tar.gz holds Warp's modules, torch_kernels.tar.gz Triton's and
+Inductor's caches (two files, as each must stay within the 16 MiB the device tool brings back); carried as
+runs/campaign/kernels.tar.gz and runs/campaign/torch_kernels.tar.gz, they spare the next lease the
+compiling. Before any lease has brought one back,
 ``python benchmarks/cuda_kernels.py --out runs/campaign/kernels.tar.gz`` compiles the Warp part on the CPU.
 """
 
@@ -75,8 +76,13 @@ WARP_SOURCES = (".cu", ".cpp")
 """What Warp writes beside a module's binary when it compiles one. Loading needs only the binary and its
 .meta, so the kernel archives leave these out, and a module folder holding one was compiled on the machine."""
 KERNELS_ARCHIVE = "kernels.tar.gz"
-"""The cache as a call writes it to --out, and as the next lease carries it (runs/campaign/kernels.tar.gz):
-a bare machine otherwise compiles every model's kernels again, 2-3 of a chunk call's first minutes."""
+"""Warp's part of the cache as a call writes it to --out, and as the next lease carries it
+(runs/campaign/kernels.tar.gz): a bare machine otherwise compiles every model's kernels again, 2-3 of a
+chunk call's first minutes."""
+TORCH_KERNELS_ARCHIVE = "torch_kernels.tar.gz"
+"""Triton's and Inductor's part (the env step's and the update's compiled torch code), an archive of its
+own: with Warp's in one file it came to 19.7 MiB, over what comes back, and a first call without it sat
+idle ~60 s longer recompiling (2026-12-24)."""
 RETURNED_FILE_LIMIT = 16 * 2**20
 """The largest file the device tool brings back from --out; a larger archive never reaches the next lease."""
 
@@ -185,50 +191,61 @@ class GpuSampler(threading.Thread):
         self._halt.set()
 
 
-def use_kernel_cache(root: str, carried: str) -> None:
-    """Point the runs' compilers at ``root`` (their children inherit it); fill it from ``carried``, the
-    archive of an earlier lease, when it is empty (a later call of the same lease has it already)."""
+def use_kernel_cache(root: str, *carried: str) -> None:
+    """Point the runs' compilers at ``root`` (their children inherit it); fill it from the ``carried``
+    archives of an earlier lease that exist, when it is empty (a later call of the same lease has it)."""
     fresh = not os.path.isdir(root) or not os.listdir(root)
     for variable, folder in KERNEL_CACHE_DIRS.items():
         os.environ[variable] = os.path.join(root, folder)
         os.makedirs(os.environ[variable], exist_ok=True)
-    if fresh and os.path.isfile(carried):
-        with tarfile.open(carried) as archive:
-            archive.extractall(root, filter="data")
-        print(f"kernel cache: {carried} unpacked into {root}", flush=True)
+    for path in carried:
+        if fresh and os.path.isfile(path):
+            with tarfile.open(path) as archive:
+                archive.extractall(root, filter="data")
+            print(f"kernel cache: {path} unpacked into {root}", flush=True)
 
 
-def pack_kernel_cache(root: str, out: str, limit: int = RETURNED_FILE_LIMIT) -> str:
-    """Write the kernel cache to ``out/kernels.tar.gz`` (through a temporary name) and say its size.
+def pack_kernel_cache(root: str, out: str, limit: int = RETURNED_FILE_LIMIT) -> list[str]:
+    """Write the kernel cache to ``out``: Warp's modules to ``kernels.tar.gz``, Triton's and Inductor's
+    caches to ``torch_kernels.tar.gz`` (each through a temporary name); say their sizes; return their paths.
 
-    Warp's modules are what a bare machine spends its minutes compiling; Triton's and Inductor's caches go
-    in too while the archive stays within ``limit``, and are left out when they would push it over, so that
-    the archive still comes back with every Warp module compiled on this machine."""
-    path = os.path.join(out, KERNELS_ARCHIVE)
+    Warp's modules are what a bare machine spends its minutes compiling, so their archive is written
+    whatever its size; the torch archive is left out (with a line saying so) when it is over ``limit``,
+    the largest file that comes back from the machine."""
     warp_folder = KERNEL_CACHE_DIRS["WARP_CACHE_PATH"]
 
     def without_warp_sources(member: tarfile.TarInfo) -> tarfile.TarInfo | None:
         source = member.name.startswith(warp_folder + "/") and member.name.endswith(WARP_SOURCES)
         return None if source else member
 
-    folders = [(os.path.join(root, name), name) for name in KERNEL_CACHE_DIRS.values()]
-    present = [(folder, name) for folder, name in folders if os.path.isdir(folder)]
-    write_tar_gz(path, present, keep=without_warp_sources)
-    if os.path.getsize(path) > limit:
-        whole = os.path.getsize(path) / 2**20
-        write_tar_gz(path, [(f, n) for f, n in present if n == warp_folder], keep=without_warp_sources)
-        print(
-            f"kernel cache: with Triton's and Inductor's caches it was {whole:.1f} MiB, over the "
-            f"{limit / 2**20:.0f} MiB the device tool brings back; Warp's modules only",
-            flush=True,
-        )
+    present = [name for name in KERNEL_CACHE_DIRS.values() if os.path.isdir(os.path.join(root, name))]
+    torch_folders = [name for name in present if name != warp_folder]
+    written = []
+    warp_path = os.path.join(out, KERNELS_ARCHIVE)
+    warp_members = [(os.path.join(root, warp_folder), warp_folder)] if warp_folder in present else []
+    write_tar_gz(warp_path, warp_members, keep=without_warp_sources)
+    written.append(warp_path)
     carried, compiled = warp_module_census(os.path.join(root, warp_folder))
     print(
-        f"kernel cache: wrote {path} ({os.path.getsize(path) / 2**20:.1f} MiB); Warp modules compiled on "
-        f"this machine: {compiled}, carried in and not compiled again: {carried}",
+        f"kernel cache: wrote {warp_path} ({os.path.getsize(warp_path) / 2**20:.1f} MiB); Warp modules "
+        f"compiled on this machine: {compiled}, carried in and not compiled again: {carried}",
         flush=True,
     )
-    return path
+    if torch_folders:
+        torch_path = os.path.join(out, TORCH_KERNELS_ARCHIVE)
+        write_tar_gz(torch_path, [(os.path.join(root, name), name) for name in torch_folders])
+        size = os.path.getsize(torch_path)
+        if size > limit:
+            os.remove(torch_path)
+            print(
+                f"kernel cache: Triton's and Inductor's caches came to {size / 2**20:.1f} MiB, over the "
+                f"{limit / 2**20:.0f} MiB the device tool brings back; left on the machine",
+                flush=True,
+            )
+        else:
+            written.append(torch_path)
+            print(f"kernel cache: wrote {torch_path} ({size / 2**20:.1f} MiB)", flush=True)
+    return written
 
 
 def warp_module_census(warp_cache: str) -> tuple[int, int]:
@@ -257,7 +274,11 @@ def train_chunks(args: argparse.Namespace) -> int:
             raise ValueError(f"chunk {chunk['name']} is blocked: {chunk.get('blocked_by', 'see the plan')}")
     os.makedirs(args.out, exist_ok=True)
     if args.kernel_cache:
-        use_kernel_cache(args.kernel_cache, os.path.join(CARRIED_ARCHIVES, KERNELS_ARCHIVE))
+        use_kernel_cache(
+            args.kernel_cache,
+            os.path.join(CARRIED_ARCHIVES, KERNELS_ARCHIVE),
+            os.path.join(CARRIED_ARCHIVES, TORCH_KERNELS_ARCHIVE),
+        )
     mps = start_mps() if args.mps else False
     deadline = time.time() + args.budget_s
     code = 0
@@ -495,7 +516,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--kernel-cache",
         metavar="DIR",
         help="compile the runs' kernels into DIR (a lease's calls share it, e.g. /tmp/kernel_cache), fill it "
-        f"from runs/campaign/{KERNELS_ARCHIVE} if carried, and write it back to --out",
+        f"from runs/campaign/{KERNELS_ARCHIVE} and {TORCH_KERNELS_ARCHIVE} if carried, and write both back "
+        "to --out",
     )
     land = sub.add_parser("finish", help="here: land a trained chunk's archive in results/ and mark it done")
     land.add_argument("chunk", help="the chunk's name")

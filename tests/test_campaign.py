@@ -153,8 +153,8 @@ def test_a_runs_overflows_are_counted_per_kind_old_runs_as_their_sum(tmp_path: P
 def test_the_kernel_cache_goes_back_and_forth_between_leases(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """A call points the compilers at its cache and packs what they wrote; the next lease's call unpacks that
-    into its empty cache, and a later call of the same lease keeps what its cache holds."""
+    """A call points the compilers at its cache and packs what they wrote, Warp's and torch's apart; the next
+    lease's call unpacks both into its empty cache, and a later call of the same lease keeps what it holds."""
     for variable in campaign.KERNEL_CACHE_DIRS:
         # Recorded, so that the test process's own value (or its absence) comes back after the test.
         monkeypatch.setenv(variable, "unset by the test")
@@ -165,39 +165,47 @@ def test_the_kernel_cache_goes_back_and_forth_between_leases(
     (first / "warp" / "module.cubin").write_bytes(b"\x7fELF kernels")
     (first / "warp" / "module.cu").write_text("// what Warp compiled it from")
     (first / "inductor" / "graph.py").write_text("compiled")
+    (first / "triton" / "kernel.cubin").write_bytes(b"triton")
     assert campaign.warp_module_census(str(first / "warp")) == (0, 1)
-    carried = Path(campaign.pack_kernel_cache(str(first), str(out)))
-    assert carried.name == "kernels.tar.gz" and not list(out.glob("*.tmp"))
+    warp_archive, torch_archive = map(Path, campaign.pack_kernel_cache(str(first), str(out)))
+    assert (warp_archive.name, torch_archive.name) == ("kernels.tar.gz", "torch_kernels.tar.gz")
+    assert not list(out.glob("*.tmp"))
+    with tarfile.open(warp_archive) as tar:
+        assert all(name.split("/")[0] == "warp" for name in tar.getnames())
+    with tarfile.open(torch_archive) as tar:
+        assert {"inductor/graph.py", "triton/kernel.cubin"} <= set(tar.getnames())
+        assert not any(name.startswith("warp") for name in tar.getnames())
 
     second = tmp_path / "lease2"
-    campaign.use_kernel_cache(str(second), str(carried))
+    campaign.use_kernel_cache(str(second), str(warp_archive), str(torch_archive))
     assert (second / "warp" / "module.cubin").read_bytes() == b"\x7fELF kernels"
     assert (second / "inductor" / "graph.py").read_text() == "compiled"
+    assert (second / "triton" / "kernel.cubin").read_bytes() == b"triton"
     # Warp's sources stay behind, so the next lease counts the module as carried in, not compiled there
     assert not (second / "warp" / "module.cu").exists()
     assert campaign.warp_module_census(str(second / "warp")) == (1, 0)
     assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == str(second / "inductor")
     (second / "warp" / "module.cubin").write_bytes(b"newer")
-    campaign.use_kernel_cache(str(second), str(carried))  # the lease's next call: its cache is not empty
+    # the lease's next call: its cache is not empty
+    campaign.use_kernel_cache(str(second), str(warp_archive), str(torch_archive))
     assert (second / "warp" / "module.cubin").read_bytes() == b"newer"
 
 
-def test_the_kernel_archive_drops_the_torch_caches_rather_than_grow_past_what_comes_back(
-    tmp_path: Path,
-) -> None:
-    """An archive over the device tool's file limit never reaches the next lease, with the Warp modules
-    compiled in it: over the limit, Triton's and Inductor's caches stay behind and Warp's go."""
+def test_a_torch_kernel_archive_past_what_comes_back_stays_on_the_machine(tmp_path: Path) -> None:
+    """A file over the device tool's limit never reaches the next lease: the torch caches' archive is then
+    left out, and Warp's modules, which cost the minutes, still go in theirs."""
     root, out = tmp_path / "cache", tmp_path / "out"
     for folder in campaign.KERNEL_CACHE_DIRS.values():
         (root / folder).mkdir(parents=True)
     (root / "warp" / "module.cubin").write_bytes(b"\x7fELF kernels")
     (root / "triton" / "kernel.bin").write_bytes(os.urandom(64 * 1024))  # does not compress
     out.mkdir()
-    archive = campaign.pack_kernel_cache(str(root), str(out), limit=1024 * 1024)
-    with tarfile.open(archive) as tar:
-        assert {"warp/module.cubin", "triton/kernel.bin"} <= set(tar.getnames())
-    archive = campaign.pack_kernel_cache(str(root), str(out), limit=32 * 1024)
-    with tarfile.open(archive) as tar:
-        names = set(tar.getnames())
-    assert "warp/module.cubin" in names and not any(name.startswith("triton") for name in names)
-    assert os.path.getsize(archive) <= 32 * 1024 and not list(out.glob("*.tmp"))
+    assert [Path(p).name for p in campaign.pack_kernel_cache(str(root), str(out), limit=1024 * 1024)] == [
+        "kernels.tar.gz",
+        "torch_kernels.tar.gz",
+    ]
+    written = campaign.pack_kernel_cache(str(root), str(out), limit=32 * 1024)
+    assert [Path(p).name for p in written] == ["kernels.tar.gz"]
+    assert not (out / "torch_kernels.tar.gz").exists() and not list(out.glob("*.tmp"))
+    with tarfile.open(written[0]) as tar:
+        assert "warp/module.cubin" in tar.getnames()
