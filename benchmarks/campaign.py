@@ -81,8 +81,9 @@ KERNELS_ARCHIVE = "kernels.tar.gz"
 chunk call's first minutes."""
 TORCH_KERNELS_ARCHIVE = "torch_kernels.tar.gz"
 """Triton's and Inductor's part (the env step's and the update's compiled torch code), an archive of its
-own: with Warp's in one file it came to 19.7 MiB, over what comes back, and a first call without it sat
-idle ~60 s longer recompiling (2026-12-24)."""
+own: with Warp's in one file it came to 19.7 MiB, over what comes back (2026-12-24: the ANYmal lease's first
+call, without them, sat idle 105-120 s before training, its second 30-45 s; recompiling them is likely much
+of that, not measured apart)."""
 RETURNED_FILE_LIMIT = 16 * 2**20
 """The largest file the device tool brings back from --out; a larger archive never reaches the next lease."""
 
@@ -198,8 +199,10 @@ def use_kernel_cache(root: str, *carried: str) -> None:
     for variable, folder in KERNEL_CACHE_DIRS.items():
         os.environ[variable] = os.path.join(root, folder)
         os.makedirs(os.environ[variable], exist_ok=True)
+    if not fresh:
+        return
     for path in carried:
-        if fresh and os.path.isfile(path):
+        if os.path.isfile(path):
             with tarfile.open(path) as archive:
                 archive.extractall(root, filter="data")
             print(f"kernel cache: {path} unpacked into {root}", flush=True)
@@ -220,11 +223,10 @@ def pack_kernel_cache(root: str, out: str, limit: int = RETURNED_FILE_LIMIT) -> 
 
     present = [name for name in KERNEL_CACHE_DIRS.values() if os.path.isdir(os.path.join(root, name))]
     torch_folders = [name for name in present if name != warp_folder]
-    written = []
     warp_path = os.path.join(out, KERNELS_ARCHIVE)
     warp_members = [(os.path.join(root, warp_folder), warp_folder)] if warp_folder in present else []
     write_tar_gz(warp_path, warp_members, keep=without_warp_sources)
-    written.append(warp_path)
+    written = [warp_path]
     carried, compiled = warp_module_census(os.path.join(root, warp_folder))
     print(
         f"kernel cache: wrote {warp_path} ({os.path.getsize(warp_path) / 2**20:.1f} MiB); Warp modules "
