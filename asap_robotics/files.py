@@ -76,10 +76,11 @@ def atomic_output(path: str, suffix: str = "") -> Iterator[str]:
 
 
 def write_json(path: str, data: Any) -> None:
-    """Write ``data`` as indented JSON to ``path``, atomically."""
+    """Write ``data`` as indented JSON to ``path``, atomically, ending in a newline as text files do."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with atomic_output(path) as tmp, open(tmp, "w") as f:
         json.dump(data, f, indent=2)
+        f.write("\n")
 
 
 def write_tar_gz(

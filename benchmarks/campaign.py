@@ -30,9 +30,9 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
 A chunk whose runs did not all reach their iterations in a lease stays todo; its archive, carried into the
 next lease as runs/campaign/NAME.tar.gz, lets the runs go on there. Each call also writes the kernels its
 runs compiled with --kernel-cache D: kernels.tar.gz holds Warp's modules, torch_kernels.tar.gz Triton's and
-Inductor's caches (two files, as each must stay within the 16 MiB the device tool brings back); carried as
-runs/campaign/kernels.tar.gz and runs/campaign/torch_kernels.tar.gz, they spare the next lease the
-compiling. Before any lease has brought one back,
+Inductor's caches (split into torch_kernels.tar.gz.0, .1, ... when it is over the 16 MiB the device tool
+brings back a file); carried as runs/campaign/kernels.tar.gz and runs/campaign/torch_kernels.tar.gz (or its
+parts), they spare the next lease the compiling. Before any lease has brought one back,
 ``python benchmarks/cuda_kernels.py --out runs/campaign/kernels.tar.gz`` compiles the Warp part on the CPU.
 """
 
@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import io
 import os
 import shutil
 import signal
@@ -54,7 +55,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from asap_robotics.files import portable_path, read_json, write_json, write_tar_gz  # noqa: E402 (light: no torch)
+from asap_robotics.files import atomic_output, portable_path, read_json, write_json, write_tar_gz  # noqa: E402 (light: no torch)
 from asap_robotics.run_folder import RUN_FILES, read_metrics  # noqa: E402
 
 PLAN = os.path.join(ROOT, "results", "campaign.json")
@@ -81,11 +82,14 @@ KERNELS_ARCHIVE = "kernels.tar.gz"
 chunk call's first minutes."""
 TORCH_KERNELS_ARCHIVE = "torch_kernels.tar.gz"
 """Triton's and Inductor's part (the env step's and the update's compiled torch code), an archive of its
-own: with Warp's in one file it came to 19.7 MiB, over what comes back (2026-12-24: the ANYmal lease's first
-call, without them, sat idle 105-120 s before training, its second 30-45 s; recompiling them is likely much
-of that, not measured apart)."""
+own, which comes back in parts ``torch_kernels.tar.gz.0``, ``.1``, ... when it is over
+``RETURNED_FILE_LIMIT``: it came to 20.4 MiB for an ANYmal and a repose chunk. Their lease (2026-12-24, an
+H200) had the Warp modules carried in and not the torch caches: its first call's GPU sat idle 75-90 s before
+the runs trained, its later calls, which found the torch caches on the machine, 30-45 s and 45-60 s."""
 RETURNED_FILE_LIMIT = 16 * 2**20
 """The largest file the device tool brings back from --out; a larger archive never reaches the next lease."""
+RETURNED_FILE_COUNT = 8
+"""The most files the device tool brings back from --out."""
 
 
 def load_plan(path: str = PLAN) -> dict[str, Any]:
@@ -194,7 +198,8 @@ class GpuSampler(threading.Thread):
 
 def use_kernel_cache(root: str, *carried: str) -> None:
     """Point the runs' compilers at ``root`` (their children inherit it); fill it from the ``carried``
-    archives of an earlier lease that exist, when it is empty (a later call of the same lease has it)."""
+    archives of an earlier lease that exist, whole or in parts (``archive_parts``), when it is empty (a
+    later call of the same lease has it)."""
     fresh = not os.path.isdir(root) or not os.listdir(root)
     for variable, folder in KERNEL_CACHE_DIRS.items():
         os.environ[variable] = os.path.join(root, folder)
@@ -202,19 +207,54 @@ def use_kernel_cache(root: str, *carried: str) -> None:
     if not fresh:
         return
     for path in carried:
-        if os.path.isfile(path):
-            with tarfile.open(path) as archive:
-                archive.extractall(root, filter="data")
-            print(f"kernel cache: {path} unpacked into {root}", flush=True)
+        parts = archive_parts(path)
+        if not parts:
+            continue
+        joined = io.BytesIO()
+        for part in parts:
+            with open(part, "rb") as f:
+                shutil.copyfileobj(f, joined)
+        joined.seek(0)
+        with tarfile.open(fileobj=joined) as archive:
+            archive.extractall(root, filter="data")
+        print(f"kernel cache: {', '.join(parts)} unpacked into {root}", flush=True)
 
 
-def pack_kernel_cache(root: str, out: str, limit: int = RETURNED_FILE_LIMIT) -> list[str]:
+def archive_parts(path: str) -> list[str]:
+    """The files an archive came back as: ``path`` itself, or its parts ``path.0``, ``path.1``, ... in order
+    (none if neither is there)."""
+    if os.path.isfile(path):
+        return [path]
+    parts: list[str] = []
+    while os.path.isfile(f"{path}.{len(parts)}"):
+        parts.append(f"{path}.{len(parts)}")
+    return parts
+
+
+def split_file(path: str, size: int) -> list[str]:
+    """Cut ``path`` into ``path.0``, ``path.1``, ... of at most ``size`` bytes each (each written through a
+    temporary name), remove it, and return the parts."""
+    parts = []
+    with open(path, "rb") as whole:
+        while block := whole.read(size):
+            part = f"{path}.{len(parts)}"
+            with atomic_output(part) as tmp, open(tmp, "wb") as f:
+                f.write(block)
+            parts.append(part)
+    os.remove(path)
+    return parts
+
+
+def pack_kernel_cache(
+    root: str, out: str, limit: int = RETURNED_FILE_LIMIT, max_files: int = RETURNED_FILE_COUNT
+) -> list[str]:
     """Write the kernel cache to ``out``: Warp's modules to ``kernels.tar.gz``, Triton's and Inductor's
     caches to ``torch_kernels.tar.gz`` (each through a temporary name); say their sizes; return their paths.
 
     Warp's modules are what a bare machine spends its minutes compiling, so their archive is written
-    whatever its size; the torch archive is left out (with a line saying so) when it is over ``limit``,
-    the largest file that comes back from the machine."""
+    whatever its size. The torch archive, when it is over ``limit`` (the largest file that comes back from
+    the machine), is cut into parts of ``limit`` bytes; it is left out, with a line saying so, when its
+    parts and what ``out`` already holds would be more than ``max_files`` (the most that come back)."""
     warp_folder = KERNEL_CACHE_DIRS["WARP_CACHE_PATH"]
 
     def without_warp_sources(member: tarfile.TarInfo) -> tarfile.TarInfo | None:
@@ -233,20 +273,30 @@ def pack_kernel_cache(root: str, out: str, limit: int = RETURNED_FILE_LIMIT) -> 
         f"compiled on this machine: {compiled}, carried in and not compiled again: {carried}",
         flush=True,
     )
-    if torch_folders:
-        torch_path = os.path.join(out, TORCH_KERNELS_ARCHIVE)
-        write_tar_gz(torch_path, [(os.path.join(root, name), name) for name in torch_folders])
-        size = os.path.getsize(torch_path)
-        if size > limit:
-            os.remove(torch_path)
-            print(
-                f"kernel cache: Triton's and Inductor's caches came to {size / 2**20:.1f} MiB, over the "
-                f"{limit / 2**20:.0f} MiB the device tool brings back; left on the machine",
-                flush=True,
-            )
-        else:
-            written.append(torch_path)
-            print(f"kernel cache: wrote {torch_path} ({size / 2**20:.1f} MiB)", flush=True)
+    if not torch_folders:
+        return written
+    torch_path = os.path.join(out, TORCH_KERNELS_ARCHIVE)
+    for stale in archive_parts(torch_path):  # an earlier pack into the same folder, whole or in parts
+        os.remove(stale)
+    write_tar_gz(torch_path, [(os.path.join(root, name), name) for name in torch_folders])
+    size = os.path.getsize(torch_path)
+    parts_needed = -(-size // limit)
+    other_files = len(os.listdir(out)) - 1
+    if other_files + parts_needed > max_files:
+        os.remove(torch_path)
+        print(
+            f"kernel cache: Triton's and Inductor's caches came to {size / 2**20:.1f} MiB, "
+            f"{parts_needed} part(s) of {limit / 2**20:.0f} MiB beside {other_files} other file(s), over the "
+            f"{max_files} files the device tool brings back; left on the machine",
+            flush=True,
+        )
+        return written
+    parts = split_file(torch_path, limit) if parts_needed > 1 else [torch_path]
+    written += parts
+    print(
+        f"kernel cache: wrote {', '.join(parts)} ({size / 2**20:.1f} MiB in {len(parts)} file(s))",
+        flush=True,
+    )
     return written
 
 
@@ -518,8 +568,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--kernel-cache",
         metavar="DIR",
         help="compile the runs' kernels into DIR (a lease's calls share it, e.g. /tmp/kernel_cache), fill it "
-        f"from runs/campaign/{KERNELS_ARCHIVE} and {TORCH_KERNELS_ARCHIVE} if carried, and write both back "
-        "to --out",
+        f"from runs/campaign/{KERNELS_ARCHIVE} and {TORCH_KERNELS_ARCHIVE} (or its parts .0, .1, ...) if "
+        "carried, and write both back to --out",
     )
     land = sub.add_parser("finish", help="here: land a trained chunk's archive in results/ and mark it done")
     land.add_argument("chunk", help="the chunk's name")

@@ -21,8 +21,8 @@ example-robot-data's three robots (``.device_robots``, 20 MB). ``results/`` (28 
 chunk adds its released runs) is therefore left out of the tree for the whole lease (``git rm -r --cached
 results`` and ``/results/`` in ``.git/info/exclude``, undone with ``git reset -- results`` after the lease);
 a chunk call carries ``results/campaign.json``, the only file of it the machine reads, as an ignored path,
-and ``runs/campaign/kernels.tar.gz`` and ``runs/campaign/torch_kernels.tar.gz`` when an earlier lease
-brought its compiled kernels back.
+and ``runs/campaign/kernels.tar.gz`` and ``runs/campaign/torch_kernels.tar.gz`` (or its parts ``.0``,
+``.1``, ...) when an earlier lease brought its compiled kernels back.
 """
 
 from __future__ import annotations

@@ -191,21 +191,43 @@ def test_the_kernel_cache_goes_back_and_forth_between_leases(
     assert (second / "warp" / "module.cubin").read_bytes() == b"newer"
 
 
-def test_a_torch_kernel_archive_past_what_comes_back_stays_on_the_machine(tmp_path: Path) -> None:
-    """A file over the device tool's limit never reaches the next lease: the torch caches' archive is then
-    left out, and Warp's modules, which cost the minutes, still go in theirs."""
+def test_a_torch_kernel_archive_past_what_comes_back_returns_in_parts(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A file over the device tool's size limit never reaches the next lease, so the torch caches' archive
+    comes back cut into parts that the next lease joins again; where the parts would be more files than come
+    back, it stays on the machine, and Warp's modules, which cost the minutes, still go in theirs."""
+    for variable in campaign.KERNEL_CACHE_DIRS:
+        monkeypatch.setenv(variable, "unset by the test")
     root, out = tmp_path / "cache", tmp_path / "out"
     for folder in campaign.KERNEL_CACHE_DIRS.values():
         (root / folder).mkdir(parents=True)
     (root / "warp" / "module.cubin").write_bytes(b"\x7fELF kernels")
-    (root / "triton" / "kernel.bin").write_bytes(os.urandom(64 * 1024))  # does not compress
+    kernel = os.urandom(64 * 1024)  # does not compress
+    (root / "triton" / "kernel.bin").write_bytes(kernel)
     out.mkdir()
     assert [Path(p).name for p in campaign.pack_kernel_cache(str(root), str(out), limit=1024 * 1024)] == [
         "kernels.tar.gz",
         "torch_kernels.tar.gz",
     ]
-    written = campaign.pack_kernel_cache(str(root), str(out), limit=32 * 1024)
-    assert [Path(p).name for p in written] == ["kernels.tar.gz"]
+
+    written = campaign.pack_kernel_cache(str(root), str(out), limit=24 * 1024)
+    names = [Path(p).name for p in written]
+    assert names[0] == "kernels.tar.gz" and len(names) >= 4  # 64 KiB of noise, parts of 24 KiB
+    assert names[1:] == [f"torch_kernels.tar.gz.{i}" for i in range(len(names) - 1)]
+    assert all(os.path.getsize(p) <= 24 * 1024 for p in written[1:])
     assert not (out / "torch_kernels.tar.gz").exists() and not list(out.glob("*.tmp"))
+    assert campaign.archive_parts(str(out / "torch_kernels.tar.gz")) == written[1:]
+    lease2 = tmp_path / "lease2"
+    campaign.use_kernel_cache(str(lease2), str(out / "kernels.tar.gz"), str(out / "torch_kernels.tar.gz"))
+    assert (lease2 / "triton" / "kernel.bin").read_bytes() == kernel
+    assert (lease2 / "warp" / "module.cubin").read_bytes() == b"\x7fELF kernels"
+
+    # three more chunks' files in out: the parts would make it more than the tool brings back
+    for name in ("a.tar.gz", "a.json", "b.tar.gz", "b.json", "c.tar.gz", "c.json"):
+        (out / name).write_text("a chunk's file")
+    written = campaign.pack_kernel_cache(str(root), str(out), limit=24 * 1024)
+    assert [Path(p).name for p in written] == ["kernels.tar.gz"]
+    assert not campaign.archive_parts(str(out / "torch_kernels.tar.gz")) and not list(out.glob("*.tmp"))
     with tarfile.open(written[0]) as tar:
         assert "warp/module.cubin" in tar.getnames()
