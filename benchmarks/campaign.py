@@ -234,7 +234,7 @@ def archive_parts(path: str) -> list[str]:
 def split_file(path: str, size: int) -> list[str]:
     """Cut ``path`` into ``path.0``, ``path.1``, ... of at most ``size`` bytes each (each written through a
     temporary name), remove it, and return the parts."""
-    parts = []
+    parts: list[str] = []
     with open(path, "rb") as whole:
         while block := whole.read(size):
             part = f"{path}.{len(parts)}"
