@@ -49,6 +49,7 @@ import sys
 import tarfile
 import threading
 import time
+import zlib
 from typing import Any
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -215,8 +216,22 @@ def use_kernel_cache(root: str, *carried: str) -> None:
             with open(part, "rb") as f:
                 shutil.copyfileobj(f, joined)
         joined.seek(0)
-        with tarfile.open(fileobj=joined) as archive:
-            archive.extractall(root, filter="data")
+        # Unpacked beside the cache and moved in only whole: an archive missing a part (one not carried)
+        # would leave a half-written kernel that a compiler could load; without it, it compiles again.
+        incoming = f"{root}.incoming"
+        shutil.rmtree(incoming, ignore_errors=True)
+        try:
+            with tarfile.open(fileobj=joined) as archive:
+                archive.extractall(incoming, filter="data")
+        except (tarfile.TarError, EOFError, zlib.error) as error:
+            shutil.rmtree(incoming, ignore_errors=True)
+            print(
+                f"kernel cache: {', '.join(parts)} did not unpack ({error}); what it held compiles again",
+                flush=True,
+            )
+            continue
+        shutil.copytree(incoming, root, dirs_exist_ok=True)
+        shutil.rmtree(incoming)
         print(f"kernel cache: {', '.join(parts)} unpacked into {root}", flush=True)
 
 

@@ -222,6 +222,14 @@ def test_a_torch_kernel_archive_past_what_comes_back_returns_in_parts(
     campaign.use_kernel_cache(str(lease2), str(out / "kernels.tar.gz"), str(out / "torch_kernels.tar.gz"))
     assert (lease2 / "triton" / "kernel.bin").read_bytes() == kernel
     assert (lease2 / "warp" / "module.cubin").read_bytes() == b"\x7fELF kernels"
+    # a lease that carried all but the last part compiles the torch kernels again, from an empty cache
+    lease3 = tmp_path / "lease3"
+    last_part = written[-1]
+    os.rename(last_part, last_part + ".left_behind")
+    campaign.use_kernel_cache(str(lease3), str(out / "kernels.tar.gz"), str(out / "torch_kernels.tar.gz"))
+    assert (lease3 / "warp" / "module.cubin").read_bytes() == b"\x7fELF kernels"
+    assert os.listdir(lease3 / "triton") == [] and not (tmp_path / "lease3.incoming").exists()
+    os.rename(last_part + ".left_behind", last_part)
 
     # three more chunks' files in out: the parts would make it more than the tool brings back
     for name in ("a.tar.gz", "a.json", "b.tar.gz", "b.json", "c.tar.gz", "c.json"):
