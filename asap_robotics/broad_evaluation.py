@@ -105,6 +105,8 @@ def summarize_methods(runs: list[dict[str, Any]]) -> dict[str, Any]:
                     "per_run": per_run,
                 }
             row["falls"] = sum(e["terminated"] for r in mine for e in r["by_type"][name])
+            # Each run is evaluated at its own level, so a per-type difference carries a difference in level.
+            row["levels"] = [r["levels"][name] for r in mine if name in r.get("levels", {})]
             per_method[method] = row
         entry: dict[str, Any] = {"methods": per_method}
         if BASELINE in per_method and METHOD in per_method:
@@ -134,8 +136,8 @@ def _cell(stats: dict[str, float]) -> str:
 def format_broad(table: dict[str, Any], protocol: str) -> str:
     """``broad.md``: one table row per type and method, then the differences per type."""
     lines = [
-        "| terrain | method | runs | episodes | falls | re | sm | re, pooled | sm, pooled |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| terrain | method | runs | episodes | level, per run | falls | re | sm | re, pooled | sm, pooled |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, entry in table.items():
         for method, row in entry["methods"].items():
@@ -144,6 +146,7 @@ def format_broad(table: dict[str, Any], protocol: str) -> str:
                 label(method),
                 str(row["runs"]),
                 str(row["episodes"]),
+                ", ".join(map(str, row.get("levels", []))) or "—",
                 str(row["falls"]),
                 _cell(row["re"]["over_runs"]),
                 _cell(row["sm"]["over_runs"]),
@@ -155,7 +158,8 @@ def format_broad(table: dict[str, Any], protocol: str) -> str:
         "",
         f"{protocol}. re and sm: mean (sample std) over runs of each run's mean over its episodes; pooled: "
         "mean (population std) over all episodes of a method's runs; falls: episodes ended by a termination "
-        "rather than the time limit.",
+        "rather than the time limit; level: the terrain level each run was evaluated at (where the two "
+        "methods' runs reached other levels, their difference on that type carries that of the levels).",
         "",
         f"{label(METHOD)} − {label(BASELINE)} (over runs: the seeds are the samples; pooled: every episode a "
         "sample, which tells how reliably the evaluation separates these runs, not the methods):",

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 import tasks
-from asap_robotics.broad_evaluation import reached_levels
+from asap_robotics.broad_evaluation import format_broad, reached_levels, summarize_methods
 from asap_robotics.compare import (
     RunResult,
     describe_difference,
@@ -219,3 +219,20 @@ def test_broad_evaluation_reads_the_levels_training_reached_per_terrain_type(tmp
     }
     torch.save({**networks, "iter": 5, "infos": {}}, path)
     assert reached_levels(str(path), ("stairs",), tile_types) == {}
+
+
+def test_the_broad_table_says_at_which_level_each_run_was_evaluated() -> None:
+    """Each run plays every sub-terrain type at the level its own training reached, so runs of the two
+    methods can face other levels there; the table shows them beside the figures that carry them."""
+    pits = {"re": 1.0, "sm": 2.0, "length": 10, "terminated": False}
+    runs = [
+        {"method": method, "levels": {"pits": level}, "by_type": {"pits": [pits], "all": [pits]}}
+        for method, level in (("ppo", 6), ("asap", 4), ("ppo", 6), ("asap", 3))
+    ]
+    table = summarize_methods(runs)
+    assert table["pits"]["methods"]["asap"]["levels"] == [4, 3]
+    assert table["all"]["methods"]["ppo"]["levels"] == []
+    text = format_broad(table, "a protocol")
+    assert "| pits | ASAP | 2 | 2 | 4, 3 | 0 |" in text
+    assert "| pits | PPO | 2 | 2 | 6, 6 | 0 |" in text
+    assert "| all | PPO | 2 | 2 | — | 0 |" in text
