@@ -214,6 +214,13 @@ def parse_compare_args(argv: list[str]) -> argparse.Namespace:
     )
     p.add_argument("--broad-episodes", type=int, default=50, help="episodes per run (and type) (default 50)")
     p.add_argument("--broad-envs", type=int, default=10, help="envs of the broad evaluation (default 10)")
+    p.add_argument(
+        "--broad-levels",
+        choices=("reached", "common"),
+        default="reached",
+        help="on a terrain task, play each type at the level each run's training reached (default; broad.*) "
+        "or at the lowest any of the runs reached, the same tiles for all (broad_common_level.*)",
+    )
     return p.parse_args(argv)
 
 
@@ -457,7 +464,7 @@ def compare_command(args: argparse.Namespace) -> int:
     if args.iteration is not None and args.iteration < 0:
         raise ValueError(f"--iteration must be at least 0, got {args.iteration}")
     cli.check_folder_path("--out", args.out)
-    from asap_robotics.broad_evaluation import broad_evaluation
+    from asap_robotics.broad_evaluation import REPORT_NAMES, broad_evaluation
     from asap_robotics.compare import compare
     from asap_robotics.evaluate import read_run_config
     from asap_robotics.rl.runner import latest_checkpoint
@@ -488,8 +495,10 @@ def compare_command(args: argparse.Namespace) -> int:
             seed=args.seed,
             device=args.device,
             observation_noise=args.observation_noise,
+            levels=args.broad_levels,
         )
-        written += ", broad.md, broad.json"
+        name = REPORT_NAMES[args.broad_levels]
+        written += f", {name}.md, {name}.json"
     print(f"wrote {out}/: {written}")
     return 0
 

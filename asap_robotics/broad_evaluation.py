@@ -10,7 +10,12 @@ episodes on each sub-terrain type, at the level (row) the run's training envs of
 its checkpoint (rounded mean), reported per type and over all types. Per method: the mean (std) over runs,
 the figures pooled over episodes, and PPO → ASAP differences with Welch's test (:func:`compare.difference`).
 
+A run evaluated at its own levels meets harder tiles where its training got further, so a per-type difference
+between methods carries the difference in level. ``levels="common"`` evaluates every run on each type at the
+lowest level any of the compared runs reached there, the same tiles for all.
+
     python play.py compare RUN... --broad --out results/<task>    # writes broad.md and broad.json there
+    python play.py compare RUN... --broad --broad-levels common    # broad_common_level.md and .json
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+import tasks
 from asap_robotics.compare import (
     BASELINE,
     METHOD,
@@ -34,9 +40,15 @@ from asap_robotics.evaluate import evaluate, load_policy, mean_std, read_run_con
 from asap_robotics.files import portable_path, write_json
 from asap_robotics.rl.config import ALGORITHMS
 from asap_robotics.rl.runner import read_checkpoint
+from asap_robotics.terrain import generate_terrain
 
 OVERALL = "all"
 """The key of the figures over every episode of a run (on a terrain task: over all its types)."""
+LEVEL_CHOICES = ("reached", "common")
+"""Where a terrain task's runs play each type: the level each run's training reached, or the lowest any of
+the compared runs reached (:func:`common_levels`)."""
+REPORT_NAMES = {"reached": "broad", "common": "broad_common_level"}
+"""The report files' names (``.json``, ``.md``) for each choice of levels."""
 
 
 def reached_levels(checkpoint: str, type_names: tuple[str, ...], tile_types: np.ndarray) -> dict[str, int]:
@@ -57,11 +69,33 @@ def reached_levels(checkpoint: str, type_names: tuple[str, ...], tile_types: np.
     }
 
 
+def common_levels(checkpoints: list[str]) -> dict[str, int]:
+    """Per sub-terrain type, the lowest level the training of any of ``checkpoints`` (one task's) reached
+    there; {} for a task without a terrain curriculum."""
+    cfg = tasks.get(read_run_config(checkpoints[0])["task"]).env_config(play=False)
+    if cfg.terrain is None or not cfg.terrain.curriculum:
+        return {}
+    terrain = generate_terrain(cfg.terrain)
+    reached = [reached_levels(c, terrain.type_names, terrain.tile_types) for c in checkpoints]
+    return {
+        name: min(levels[name] for levels in reached if name in levels)
+        for name in terrain.type_names
+        if any(name in levels for levels in reached)
+    }
+
+
 def evaluate_run_broadly(
-    checkpoint: str, episodes: int, num_envs: int, seed: int, device: str, observation_noise: bool
+    checkpoint: str,
+    episodes: int,
+    num_envs: int,
+    seed: int,
+    device: str,
+    observation_noise: bool,
+    levels_given: dict[str, int] | None = None,
 ) -> dict[str, Any]:
     """One run's broad evaluation: ``{"levels": {type: level}, "by_type": {type or OVERALL: [episode]}}``,
-    each episode a dict of re, sm, length, terminated."""
+    each episode a dict of re, sm, length, terminated. On a terrain task each type is played at the level
+    ``levels_given`` names for it, else at the one the run's training reached."""
     policy = load_policy(checkpoint, num_envs, device, seed, observation_noise)
     env = policy.env
     by_type: dict[str, list[dict[str, Any]]] = {}
@@ -75,7 +109,7 @@ def evaluate_run_broadly(
         reached = reached_levels(checkpoint, env.terrain.type_names, env.terrain.tile_types)
         default = env.cfg.terrain_max_init_level or 0
         for name in env.terrain.type_names:
-            levels[name] = reached.get(name, default)
+            levels[name] = (levels_given or {}).get(name, reached.get(name, default))
             env.start_on_sub_terrain(name, levels[name])
             run(name)
         by_type[OVERALL] = [e for name in env.terrain.type_names for e in by_type[name]]
@@ -183,19 +217,27 @@ def broad_evaluation(
     seed: int = 0,
     device: str = "auto",
     observation_noise: bool = True,
+    levels: str = "reached",
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
-    """Evaluate every run broadly and write ``broad.json`` and ``broad.md`` into ``out_dir``.
+    """Evaluate every run broadly and write ``broad.json`` and ``broad.md`` into ``out_dir``
+    (``broad_common_level.*`` with ``levels="common"``).
 
     ``episodes``: per run (per sub-terrain type on a terrain task), spread over ``num_envs`` envs.
+    ``levels``: one of :data:`LEVEL_CHOICES`, where a terrain task's runs play each type.
     """
     if episodes < 1 or num_envs < 1:
         raise ValueError(f"--broad-episodes and --num-envs must be at least 1, got {episodes} and {num_envs}")
+    if levels not in LEVEL_CHOICES:
+        raise ValueError(f"unknown --broad-levels {levels!r}; choose one of: {', '.join(LEVEL_CHOICES)}")
+    checkpoints = [select_checkpoint(run_dir, iteration) for run_dir in run_dirs]
+    levels_given = common_levels(checkpoints) if levels == "common" else None
     runs = []
-    for run_dir in run_dirs:
-        checkpoint = select_checkpoint(run_dir, iteration)
+    for run_dir, checkpoint in zip(run_dirs, checkpoints, strict=True):
         config = read_run_config(checkpoint)
-        result = evaluate_run_broadly(checkpoint, episodes, num_envs, seed, device, observation_noise)
+        result = evaluate_run_broadly(
+            checkpoint, episodes, num_envs, seed, device, observation_noise, levels_given
+        )
         overall = result["by_type"][OVERALL]
         log(
             f"{config['algo']:>8}  {run_dir}: broad, {len(overall)} episodes  "
@@ -211,9 +253,11 @@ def broad_evaluation(
             }
         )
     task = read_run_config(runs[0]["checkpoint"])["task"]
-    per_type = (
-        " on each sub-terrain type at the level its training reached there" if runs[0]["levels"] else ""
-    )
+    where = {
+        "reached": "the level its training reached there",
+        "common": "the lowest level any compared run's training reached there",
+    }[levels]
+    per_type = f" on each sub-terrain type at {where}" if runs[0]["levels"] else ""
     protocol = (
         f"{task}, broad evaluation: {episodes} episodes per run{per_type}, {num_envs} envs, the training env "
         f"with observation noise {'on' if observation_noise else 'off'}, sampled actions, eval seed {seed}, "
@@ -221,8 +265,9 @@ def broad_evaluation(
     )
     table = summarize_methods(runs)
     os.makedirs(out_dir, exist_ok=True)
+    name = REPORT_NAMES[levels]
     write_json(
-        os.path.join(out_dir, "broad.json"),
+        os.path.join(out_dir, f"{name}.json"),
         {
             "task": task,
             "protocol": protocol,
@@ -230,10 +275,11 @@ def broad_evaluation(
             "num_envs": num_envs,
             "eval_seed": seed,
             "observation_noise": observation_noise,
+            "levels": levels,
             "table": table,
             "runs": runs,
         },
     )
-    with open(os.path.join(out_dir, "broad.md"), "w") as f:
+    with open(os.path.join(out_dir, f"{name}.md"), "w") as f:
         f.write(format_broad(table, protocol))
     return table

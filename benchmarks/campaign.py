@@ -23,8 +23,9 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
         there from an earlier training of the chunk is moved into NAME/superseded_<date>/), release each run
         (its checkpoint without the optimizer, config, metrics) into results/<task>/<algo>_s<seed>, compare
         every released run of the task's finished chunks at these iterations there (the paper's protocol,
-        and with --broad, the default, the broad evaluation), and mark the chunk done in the plan with its
-        card, date and each run's contact-buffer overflows. Then ``python benchmarks/table4.py --out
+        and with --broad, the default, the broad evaluation: on a terrain task twice, each run at the levels
+        its training reached and every run at the lowest any reached), and mark the chunk done in the plan
+        with its card, date and each run's contact-buffer overflows. Then ``python benchmarks/table4.py --out
         results/table4.md`` rebuilds the four-task table, and results/<task>/differences.md wants a look.
 
 A chunk whose runs did not all reach their iterations in a lease stays todo; its archive, carried into the
@@ -506,7 +507,7 @@ def finish_chunk(args: argparse.Namespace) -> int:
     finished chunks at these iterations there (and broadly), and mark the chunk done."""
     import seeds
 
-    from asap_robotics.broad_evaluation import broad_evaluation
+    from asap_robotics.broad_evaluation import broad_evaluation, common_levels
     from asap_robotics.compare import compare
     from asap_robotics.rl.runner import latest_checkpoint, release_checkpoint
 
@@ -552,6 +553,16 @@ def finish_chunk(args: argparse.Namespace) -> int:
         broad_evaluation(
             members, task_dir, episodes=args.broad_episodes, num_envs=args.broad_envs, device=args.device
         )
+        # On a terrain, again with every run on the same tiles: per type, the lowest level any run reached.
+        if common_levels([latest_checkpoint(run) for run in members]):
+            broad_evaluation(
+                members,
+                task_dir,
+                episodes=args.broad_episodes,
+                num_envs=args.broad_envs,
+                device=args.device,
+                levels="common",
+            )
     print(
         f"chunk {name} done; results/{task}/ holds its runs and the comparison of {len(members)} runs",
         flush=True,

@@ -6,6 +6,7 @@ import dataclasses
 import importlib
 import math
 import os
+import shutil
 import statistics
 from pathlib import Path
 
@@ -14,7 +15,13 @@ import pytest
 import torch
 
 import tasks
-from asap_robotics.broad_evaluation import format_broad, reached_levels, summarize_methods
+from asap_robotics.broad_evaluation import (
+    broad_evaluation,
+    common_levels,
+    format_broad,
+    reached_levels,
+    summarize_methods,
+)
 from asap_robotics.compare import (
     RunResult,
     describe_difference,
@@ -26,6 +33,7 @@ from asap_robotics.compare import (
     training_figures,
 )
 from asap_robotics.files import PROJECT_ROOT, portable_path, resolve_path
+from asap_robotics.terrain import generate_terrain
 
 
 def run_result(method: str, seed: int | None, episodes: list[tuple[float, float]]) -> RunResult:
@@ -236,3 +244,32 @@ def test_the_broad_table_says_at_which_level_each_run_was_evaluated() -> None:
     assert "| pits | ASAP | 2 | 2 | 4, 3 | 0 |" in text
     assert "| pits | PPO | 2 | 2 | 6, 6 | 0 |" in text
     assert "| all | PPO | 2 | 2 | — | 0 |" in text
+
+
+def test_common_levels_put_every_run_on_the_lowest_level_any_reached_per_terrain_type(tmp_path: Path) -> None:
+    """With ``--broad-levels common`` every run plays a type at the lowest level any compared run's training
+    reached there, so that all meet the same tiles; the types come from the task's own terrain."""
+    terrain_config = tasks.get("anymal_rough").env_config(play=False).terrain
+    assert terrain_config is not None
+    terrain = generate_terrain(terrain_config)
+    columns = terrain.tile_types.shape[1]
+    pits = terrain.type_names.index("pyramid_stairs_inv")
+    config = Path(PROJECT_ROOT) / "results" / "anymal_rough" / "ppo_s42" / "config.json"
+    checkpoints = []
+    for name, pit_level in (("far", 6), ("short_of_the_pits", 3)):
+        run = tmp_path / name
+        run.mkdir()
+        shutil.copyfile(config, run / "config.json")
+        # one training env per column, in column order: 6 everywhere but in the pit columns
+        levels = torch.tensor([pit_level if t == pits else 6 for t in terrain.tile_types[0]])
+        assert len(levels) == columns
+        infos = {"env": {"terrain_levels": levels}}
+        torch.save(
+            {"actor_state_dict": {}, "critic_state_dict": {}, "iter": 9, "infos": infos}, run / "model_9.pt"
+        )
+        checkpoints.append(str(run / "model_9.pt"))
+    expected = {name: 3 if name == "pyramid_stairs_inv" else 6 for name in terrain.type_names}
+    assert common_levels(checkpoints) == expected
+    assert common_levels(checkpoints[:1]) == {name: 6 for name in terrain.type_names}
+    with pytest.raises(ValueError, match="unknown --broad-levels 'lowest'; choose one of: reached, common"):
+        broad_evaluation([str(tmp_path / "far")], str(tmp_path / "out"), levels="lowest")
