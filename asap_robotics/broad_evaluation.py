@@ -44,9 +44,13 @@ from asap_robotics.terrain import generate_terrain
 
 OVERALL = "all"
 """The key of the figures over every episode of a run (on a terrain task: over all its types)."""
-LEVEL_CHOICES = ("reached", "common")
-"""Where a terrain task's runs play each type: the level each run's training reached, or the lowest any of
-the compared runs reached (:func:`common_levels`)."""
+LEVELS_PLAYED = {
+    "reached": "the level its training reached there",
+    "common": "the lowest level any compared run's training reached there",
+}
+"""Where a terrain task's runs play each type (:func:`common_levels` for the lowest any reached), as the
+report says it."""
+LEVEL_CHOICES = tuple(LEVELS_PLAYED)
 REPORT_NAMES = {"reached": "broad", "common": "broad_common_level"}
 """The report files' names (``.json``, ``.md``) for each choice of levels."""
 
@@ -139,7 +143,8 @@ def summarize_methods(runs: list[dict[str, Any]]) -> dict[str, Any]:
                     "per_run": per_run,
                 }
             row["falls"] = sum(e["terminated"] for r in mine for e in r["by_type"][name])
-            # Each run is evaluated at its own level, so a per-type difference carries a difference in level.
+            # At the levels each run reached, the methods' runs can meet other levels on a type, which a
+            # per-type difference then carries.
             row["levels"] = [r["levels"][name] for r in mine if name in r.get("levels", {})]
             per_method[method] = row
         entry: dict[str, Any] = {"methods": per_method}
@@ -253,11 +258,7 @@ def broad_evaluation(
             }
         )
     task = read_run_config(runs[0]["checkpoint"])["task"]
-    where = {
-        "reached": "the level its training reached there",
-        "common": "the lowest level any compared run's training reached there",
-    }[levels]
-    per_type = f" on each sub-terrain type at {where}" if runs[0]["levels"] else ""
+    per_type = f" on each sub-terrain type at {LEVELS_PLAYED[levels]}" if runs[0]["levels"] else ""
     protocol = (
         f"{task}, broad evaluation: {episodes} episodes per run{per_type}, {num_envs} envs, the training env "
         f"with observation noise {'on' if observation_noise else 'off'}, sampled actions, eval seed {seed}, "
