@@ -99,9 +99,7 @@ class Env(VecEnv):
         self.observation_noise = (not play) if observation_noise is None else observation_noise
         self.device = resolve_device(device)
         self.num_envs = num_envs
-        self.seed = seed
-        torch.manual_seed(seed)
-        np.random.seed(seed % 2**32)
+        self.reseed(seed)
 
         self.terrain = generate_terrain(cfg.terrain) if cfg.terrain is not None else None
         model = cfg.scene() if self.terrain is None else cfg.scene(self.terrain)
@@ -414,6 +412,14 @@ class Env(VecEnv):
             )
         return sensor
 
+    def reseed(self, seed: int) -> None:
+        """Seed torch's and numpy's generators, which every random term (and a policy's sampled actions)
+        draws from, so that what follows does not depend on what was drawn before (an evaluation of one
+        terrain type after others)."""
+        self.seed = seed
+        torch.manual_seed(seed)
+        np.random.seed(seed % 2**32)
+
     def start_on_sub_terrain(self, name: str, level: int | None = None) -> None:
         """Start new episodes in every world on tiles of sub-terrain ``name``, the curriculum frozen there
         (a video or an evaluation of one terrain type, e.g. stairs).
@@ -447,6 +453,10 @@ class Env(VecEnv):
         )
         self.terrain_curriculum_active = False
         self._start_every_episode()
+        # The policy's next action is taken on these: they must be of the new episodes' first states, not
+        # of the states the reset ended.
+        for group in self.cfg.observations:
+            self._obs_buffers[group].copy_(self.observation_manager.compute_group(group))
 
     # Episodes ----------------------------------------------------------------------------------------
 
@@ -465,6 +475,7 @@ class Env(VecEnv):
     def _start_every_episode(self) -> None:
         """Reset every world and take the sensors the first observations read."""
         self._reset(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        self.command_manager.follow_state()
         for sensor in self._sensors_before_observations:
             sensor.update(self.step_dt)
 

@@ -270,6 +270,14 @@ def test_episodes_can_start_on_one_sub_terrain_type() -> None:
     assert (offset.abs() <= 0.5 + 1e-5).all()
     scan = env.sensor("height_scanner", HeightScan)
     torch.testing.assert_close(scan.hit_z.median(dim=1).values, expected[:, 2], atol=1e-4, rtol=0)
+    # ... and so do the observations the policy acts on next (the critic's are noise-free), the heading
+    # control's yaw rate among them, which follows the new episodes' headings.
+    critic = env.observation_manager.compute_group("critic")
+    torch.testing.assert_close(env.get_observations()["critic"], critic)
+    velocity = env.commands["base_velocity"]
+    turn = 0.5 * rot.wrap_to_pi(velocity.heading_target - rot.heading(env.robot.root_quat_w))
+    yaw_rate = torch.where(velocity.is_standing_env, 0.0, turn.clamp(*velocity.cfg.ang_vel_z))
+    torch.testing.assert_close(velocity.command[:, 2], yaw_rate)
     with pytest.raises(ValueError, match="unknown sub-terrain 'stairs'; choose one of: pyramid_stairs, "):
         env.start_on_sub_terrain("stairs")
     for level in (-1, 10):  # the grid's rows are 0-9: refused, not clamped to a level not asked for

@@ -31,6 +31,11 @@ class CommandManager:
         for command in self.terms.values():
             command.reset(mask)
 
+    def follow_state(self) -> None:
+        """Let every command recompute what it derives from the current state (``Command.follow_state``)."""
+        for command in self.terms.values():
+            command.follow_state()
+
     def log(self) -> dict[str, torch.Tensor]:
         """``Metrics/<command>/<metric>``: each metric's mean over the worlds."""
         return {

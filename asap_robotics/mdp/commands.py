@@ -64,6 +64,11 @@ class Command:
     def _resample(self, mask: torch.Tensor) -> None:
         raise NotImplementedError
 
+    def follow_state(self) -> None:
+        """Recompute what the command derives from the current state (heading control's yaw rate). The step
+        does it after its resets; the env calls it also where it starts episodes outside a step, once the
+        new states' frames are computed (a command drawn at a reset saw the frames of the state it ended)."""
+
     def update_metrics(self) -> None:
         """Measure how far the state is from the goal (the env calls it after the physics, before resets)."""
 
@@ -321,9 +326,9 @@ class UniformVelocityCommand(Command):
         self.is_standing_env.copy_(
             torch.where(mask, draws[:, 1] <= self.cfg.rel_standing_envs, self.is_standing_env)
         )
-        self._follow_heading()
+        self.follow_state()
 
-    def _follow_heading(self) -> None:
+    def follow_state(self) -> None:
         """Heading control and standing worlds (Isaac Lab's ``_update_command``), every step."""
         if self.cfg.heading_command:
             heading = rot.heading(self.entity.root_quat_w)
@@ -336,7 +341,7 @@ class UniformVelocityCommand(Command):
 
     def step(self, dt: float) -> None:
         super().step(dt)
-        self._follow_heading()
+        self.follow_state()
 
     def update_metrics(self) -> None:
         velocity_b = rot.quat_apply_inverse(self.entity.root_quat_w, self.entity.root_lin_vel_w)
