@@ -36,6 +36,7 @@ from asap_robotics.compare import (
     label,
     select_checkpoint,
 )
+from asap_robotics.config import EnvConfig
 from asap_robotics.evaluate import evaluate, load_policy, mean_std, read_run_config
 from asap_robotics.files import portable_path, write_json
 from asap_robotics.rl.config import ALGORITHMS
@@ -96,11 +97,17 @@ def evaluate_run_broadly(
     device: str,
     observation_noise: bool,
     levels_given: dict[str, int] | None = None,
+    configure: Callable[[EnvConfig], None] | None = None,
 ) -> dict[str, Any]:
     """One run's broad evaluation: ``{"levels": {type: level}, "by_type": {type or OVERALL: [episode]}}``,
     each episode a dict of re, sm, length, terminated. On a terrain task each type is played at the level
-    ``levels_given`` names for it, else at the one the run's training reached."""
-    policy = load_policy(checkpoint, num_envs, device, seed, observation_noise)
+    ``levels_given`` names for it, else at the one the run's training reached.
+
+    Every type starts from the eval ``seed`` again, so that its figures do not depend on which types were
+    played before it, nor at which levels (their episodes would otherwise draw other numbers from the
+    shared generators). ``configure`` edits the env config before the env is built (a test's short
+    episodes)."""
+    policy = load_policy(checkpoint, num_envs, device, seed, observation_noise, configure)
     env = policy.env
     by_type: dict[str, list[dict[str, Any]]] = {}
     levels: dict[str, int] = {}
@@ -114,6 +121,7 @@ def evaluate_run_broadly(
         default = env.cfg.terrain_max_init_level or 0
         for name in env.terrain.type_names:
             levels[name] = (levels_given or {}).get(name, reached.get(name, default))
+            env.reseed(seed)
             env.start_on_sub_terrain(name, levels[name])
             run(name)
         by_type[OVERALL] = [e for name in env.terrain.type_names for e in by_type[name]]

@@ -18,6 +18,7 @@ import tasks
 from asap_robotics.broad_evaluation import (
     broad_evaluation,
     common_levels,
+    evaluate_run_broadly,
     format_broad,
     reached_levels,
     summarize_methods,
@@ -32,6 +33,8 @@ from asap_robotics.compare import (
     table_text,
     training_figures,
 )
+from asap_robotics.config import EnvConfig
+from asap_robotics.evaluate import evaluate, load_policy
 from asap_robotics.files import PROJECT_ROOT, portable_path, resolve_path
 from asap_robotics.terrain import generate_terrain
 
@@ -273,3 +276,27 @@ def test_common_levels_put_every_run_on_the_lowest_level_any_reached_per_terrain
     assert common_levels(checkpoints[:1]) == {name: 6 for name in terrain.type_names}
     with pytest.raises(ValueError, match="unknown --broad-levels 'lowest'; choose one of: reached, common"):
         broad_evaluation([str(tmp_path / "far")], str(tmp_path / "out"), levels="lowest")
+
+
+def short_episodes(cfg: EnvConfig) -> None:
+    """Episodes of 4 steps (0.08 s at 50 Hz), so that every type is played in seconds on the CPU."""
+    cfg.episode_length_s = 0.08
+
+
+def test_each_terrain_type_is_evaluated_from_the_eval_seed_whatever_was_played_before(tmp_path: Path) -> None:
+    """A broad evaluation plays the types in turn in one env; each starts from the eval seed again, so the
+    last type's episodes are those of a fresh env that plays only it (on the shared generators they would
+    follow whatever the types before it drew)."""
+    checkpoint = os.path.join(PROJECT_ROOT, "results", "anymal_rough", "ppo_s42", "model_1499.pt")
+    seed = 3
+    broad = evaluate_run_broadly(checkpoint, 2, 2, seed, "cpu", True, configure=short_episodes)
+    alone = load_policy(checkpoint, 2, "cpu", seed, True, short_episodes)
+    names = alone.env.terrain.type_names  # type: ignore[union-attr]
+    assert list(broad["by_type"]) == [*names, "all"]
+    alone.env.reseed(seed)
+    alone.env.start_on_sub_terrain(names[-1], broad["levels"][names[-1]])
+    report, _ = evaluate(alone, 2)
+    expected = [{k: e[k] for k in ("re", "sm", "length", "terminated")} for e in report["episodes"]]
+    assert broad["by_type"][names[-1]] == expected
+    # The types do differ, so the equality above is not that of any two rollouts.
+    assert broad["by_type"][names[0]] != expected
