@@ -20,6 +20,7 @@ lowest level any of the compared runs reached there, the same tiles for all.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from collections.abc import Callable
@@ -37,10 +38,11 @@ from asap_robotics.compare import (
     select_checkpoint,
 )
 from asap_robotics.config import EnvConfig
-from asap_robotics.evaluate import evaluate, load_policy, mean_std, read_run_config
+from asap_robotics.evaluate import evaluate, file_sha256, load_policy, mean_std, read_run_config
 from asap_robotics.files import portable_path, write_json
 from asap_robotics.rl.config import ALGORITHMS
 from asap_robotics.rl.runner import read_checkpoint
+from asap_robotics.sim import resolve_device
 from asap_robotics.terrain import generate_terrain
 
 OVERALL = "all"
@@ -54,6 +56,11 @@ report says it."""
 LEVEL_CHOICES = tuple(LEVELS_PLAYED)
 REPORT_NAMES = {"reached": "broad", "common": "broad_common_level"}
 """The report files' names (``.json``, ``.md``) for each choice of levels."""
+BROAD_VERSION = 1
+"""Of the reports' format and of what their episodes depend on; a stored type is reused only from a report of
+this version (1: every type played from the eval seed, the checkpoints' sha256 stored)."""
+Stored = dict[tuple[str, int | None], list[dict[str, Any]]]
+"""One checkpoint's stored episodes by (type or OVERALL, level; None without a terrain)."""
 
 
 def reached_levels(checkpoint: str, type_names: tuple[str, ...], tile_types: np.ndarray) -> dict[str, int]:
@@ -98,6 +105,7 @@ def evaluate_run_broadly(
     observation_noise: bool,
     levels_given: dict[str, int] | None = None,
     configure: Callable[[EnvConfig], None] | None = None,
+    stored: Stored | None = None,
 ) -> dict[str, Any]:
     """One run's broad evaluation: ``{"levels": {type: level}, "by_type": {type or OVERALL: [episode]}}``,
     each episode a dict of re, sm, length, terminated. On a terrain task each type is played at the level
@@ -105,14 +113,23 @@ def evaluate_run_broadly(
 
     Every type starts from the eval ``seed`` again, so that its figures do not depend on which types were
     played before it, nor at which levels (their episodes would otherwise draw other numbers from the
-    shared generators). ``configure`` edits the env config before the env is built (a test's short
-    episodes)."""
+    shared generators). So a type already played at that level with these settings is taken from ``stored``
+    (:func:`stored_episodes`) rather than played again; ``"reused"`` lists those. ``configure`` edits the env
+    config before the env is built (a test's short episodes)."""
     policy = load_policy(checkpoint, num_envs, device, seed, observation_noise, configure)
     env = policy.env
     by_type: dict[str, list[dict[str, Any]]] = {}
     levels: dict[str, int] = {}
+    reused: list[str] = []
 
-    def run(name: str) -> None:
+    def run(name: str, level: int | None) -> None:
+        if stored is not None and (name, level) in stored:
+            by_type[name] = stored[(name, level)]
+            reused.append(name)
+            return
+        if level is not None:
+            env.reseed(seed)
+            env.start_on_sub_terrain(name, level)
         report, _ = evaluate(policy, episodes, deterministic=False)
         by_type[name] = [{k: e[k] for k in ("re", "sm", "length", "terminated")} for e in report["episodes"]]
 
@@ -121,13 +138,33 @@ def evaluate_run_broadly(
         default = env.cfg.terrain_max_init_level or 0
         for name in env.terrain.type_names:
             levels[name] = (levels_given or {}).get(name, reached.get(name, default))
-            env.reseed(seed)
-            env.start_on_sub_terrain(name, levels[name])
-            run(name)
+            run(name, levels[name])
         by_type[OVERALL] = [e for name in env.terrain.type_names for e in by_type[name]]
     else:
-        run(OVERALL)
-    return {"levels": levels, "by_type": by_type, "device": str(env.device)}
+        run(OVERALL, None)
+    return {"levels": levels, "by_type": by_type, "device": str(env.device), "reused": reused}
+
+
+def stored_episodes(out_dir: str, settings: dict[str, Any]) -> dict[tuple[str, str], Stored]:
+    """The episodes the broad reports in ``out_dir`` hold, by (checkpoint sha256, evaluation device), from
+    reports of this :data:`BROAD_VERSION` made with these ``settings`` (episodes, num_envs, eval_seed,
+    observation_noise)."""
+    found: dict[tuple[str, str], Stored] = {}
+    for name in REPORT_NAMES.values():
+        path = os.path.join(out_dir, f"{name}.json")
+        if not os.path.exists(path):
+            continue
+        with open(path) as f:
+            report = json.load(f)
+        if report.get("version") != BROAD_VERSION or any(report.get(k) != v for k, v in settings.items()):
+            continue
+        for run in report["runs"]:
+            episodes = found.setdefault((run["checkpoint_sha256"], run["device"]), {})
+            if not run["levels"]:
+                episodes[(OVERALL, None)] = run["by_type"][OVERALL]
+            for type_name, level in run["levels"].items():
+                episodes[(type_name, level)] = run["by_type"][type_name]
+    return found
 
 
 def summarize_methods(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -232,12 +269,17 @@ def broad_evaluation(
     observation_noise: bool = True,
     levels: str = "reached",
     log: Callable[[str], None] = print,
+    configure: Callable[[EnvConfig], None] | None = None,
 ) -> dict[str, Any]:
     """Evaluate every run broadly and write ``broad.json`` and ``broad.md`` into ``out_dir``
     (``broad_common_level.*`` with ``levels="common"``).
 
     ``episodes``: per run (per sub-terrain type on a terrain task), spread over ``num_envs`` envs.
-    ``levels``: one of :data:`LEVEL_CHOICES`, where a terrain task's runs play each type.
+    ``levels``: one of :data:`LEVEL_CHOICES`, where a terrain task's runs play each type. A type that the
+    broad reports already in ``out_dir`` hold for the same checkpoint, level and settings is reused, not
+    played again (an evaluation at common levels after one at reached levels plays only the types whose level
+    changed; a new seed's comparison plays only the new runs). ``configure``: as for
+    :func:`evaluate_run_broadly`.
     """
     if episodes < 1 or num_envs < 1:
         raise ValueError(f"--broad-episodes and --num-envs must be at least 1, got {episodes} and {num_envs}")
@@ -245,21 +287,41 @@ def broad_evaluation(
         raise ValueError(f"unknown --broad-levels {levels!r}; choose one of: {', '.join(LEVEL_CHOICES)}")
     checkpoints = [select_checkpoint(run_dir, iteration) for run_dir in run_dirs]
     levels_given = common_levels(checkpoints) if levels == "common" else None
+    settings = {
+        "episodes": episodes,
+        "num_envs": num_envs,
+        "eval_seed": seed,
+        "observation_noise": observation_noise,
+    }
+    stored = stored_episodes(out_dir, settings)
+    on = resolve_device(device)
     runs = []
     for run_dir, checkpoint in zip(run_dirs, checkpoints, strict=True):
         config = read_run_config(checkpoint)
+        sha = file_sha256(checkpoint)
         result = evaluate_run_broadly(
-            checkpoint, episodes, num_envs, seed, device, observation_noise, levels_given
+            checkpoint,
+            episodes,
+            num_envs,
+            seed,
+            device,
+            observation_noise,
+            levels_given,
+            configure,
+            stored.get((sha, on)),
         )
         overall = result["by_type"][OVERALL]
+        reused = result.pop("reused")
         log(
-            f"{config['algo']:>8}  {run_dir}: broad, {len(overall)} episodes  "
+            f"{config['algo']:>8}  {run_dir}: broad, {len(overall)} episodes"
+            f"{f' ({len(reused)} stored part(s) reused)' if reused else ''}  "
             f"re {np.mean([e['re'] for e in overall]):.3f}  sm {np.mean([e['sm'] for e in overall]):.3f}"
         )
         runs.append(
             {
                 "run": portable_path(run_dir),
                 "checkpoint": portable_path(checkpoint),
+                "checkpoint_sha256": sha,
                 "method": config["algo"],
                 "seed": config.get("seed"),
                 **result,
@@ -278,12 +340,10 @@ def broad_evaluation(
     write_json(
         os.path.join(out_dir, f"{name}.json"),
         {
+            "version": BROAD_VERSION,
             "task": task,
             "protocol": protocol,
-            "episodes": episodes,
-            "num_envs": num_envs,
-            "eval_seed": seed,
-            "observation_noise": observation_noise,
+            **settings,
             "levels": levels,
             "table": table,
             "runs": runs,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
 import math
 import os
 import shutil
@@ -16,6 +17,7 @@ import torch
 
 import tasks
 from asap_robotics.broad_evaluation import (
+    BROAD_VERSION,
     broad_evaluation,
     common_levels,
     evaluate_run_broadly,
@@ -300,3 +302,36 @@ def test_each_terrain_type_is_evaluated_from_the_eval_seed_whatever_was_played_b
     assert broad["by_type"][names[-1]] == expected
     # The types do differ, so the equality above is not that of any two rollouts.
     assert broad["by_type"][names[0]] != expected
+
+
+def test_a_broad_evaluation_reuses_the_types_a_stored_report_holds_at_equal_settings(tmp_path: Path) -> None:
+    """Each type is played from the eval seed, so one played before at the same level, with the same
+    checkpoint and settings, is read back from the report in the output folder instead of played again."""
+    run = tmp_path / "ppo_s42"
+    run.mkdir()
+    released = Path(PROJECT_ROOT) / "results" / "anymal_rough" / "ppo_s42"
+    for name in ("config.json", "model_1499.pt"):
+        shutil.copyfile(released / name, run / name)
+    out = tmp_path / "out"
+    settings = {"episodes": 2, "num_envs": 2, "seed": 3, "device": "cpu", "configure": short_episodes}
+    lines: list[str] = []
+    broad_evaluation([str(run)], str(out), log=lines.append, **settings)  # type: ignore[arg-type]
+    assert "reused" not in lines[-1]
+    report = json.loads((out / "broad.json").read_text())
+    assert report["version"] == BROAD_VERSION and len(report["runs"][0]["checkpoint_sha256"]) == 64
+    # Mark one stored episode: a reused type carries the mark into the next report, a type played again not.
+    report["runs"][0]["by_type"]["boxes"][0]["re"] = 1234.0
+    (out / "broad.json").write_text(json.dumps(report))
+
+    # One run: the common levels are its own, so every type is reused.
+    broad_evaluation([str(run)], str(out), levels="common", log=lines.append, **settings)  # type: ignore[arg-type]
+    assert "(6 stored part(s) reused)" in lines[-1]
+    common = json.loads((out / "broad_common_level.json").read_text())["runs"][0]
+    assert common["by_type"]["boxes"][0]["re"] == 1234.0
+    assert common["by_type"]["pyramid_stairs"] == report["runs"][0]["by_type"]["pyramid_stairs"]
+
+    # Other settings: played again.
+    broad_evaluation([str(run)], str(out), log=lines.append, **{**settings, "episodes": 3})  # type: ignore[arg-type]
+    assert "reused" not in lines[-1]
+    again = json.loads((out / "broad.json").read_text())["runs"][0]
+    assert len(again["by_type"]["boxes"]) == 3 and again["by_type"]["boxes"][0]["re"] != 1234.0
