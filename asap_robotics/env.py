@@ -374,8 +374,7 @@ class Env(VecEnv):
         self.event_manager.apply_intervals(self.step_dt)
         for sensor in self._sensors_before_observations:
             sensor.update(self.step_dt)
-        for name in self.cfg.observations:
-            self._obs_buffers[name].copy_(self.observation_manager.compute_group(name))
+        self._write_observations()
         outputs = [*self._obs_buffers.values(), self._reward.unsqueeze(-1)]
         self._non_finite_output_steps += torch.stack([~torch.isfinite(x).all() for x in outputs])
 
@@ -455,8 +454,13 @@ class Env(VecEnv):
         self._start_every_episode()
         # The policy's next action is taken on these: they must be of the new episodes' first states, not
         # of the states the reset ended.
-        for group in self.cfg.observations:
-            self._obs_buffers[group].copy_(self.observation_manager.compute_group(group))
+        self._write_observations()
+
+    def _write_observations(self) -> None:
+        """Every observation group of the current state into its buffer (in place: a recorded step graph
+        replays into the same memory)."""
+        for name in self.cfg.observations:
+            self._obs_buffers[name].copy_(self.observation_manager.compute_group(name))
 
     # Episodes ----------------------------------------------------------------------------------------
 
