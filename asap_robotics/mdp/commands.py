@@ -326,7 +326,8 @@ class UniformVelocityCommand(Command):
         self.is_standing_env.copy_(
             torch.where(mask, draws[:, 1] <= self.cfg.rel_standing_envs, self.is_standing_env)
         )
-        self.follow_state()
+        # The yaw rate and the standing worlds' zeros follow in follow_state, which the step and the env's
+        # episode starts call once the new states' frames are computed.
 
     def follow_state(self) -> None:
         """Heading control and standing worlds (Isaac Lab's ``_update_command``), every step."""
