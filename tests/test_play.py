@@ -472,3 +472,14 @@ def test_a_release_acts_like_its_run_is_a_third_of_its_size_and_cannot_resume(
     shutil.copy(runs["ppo"] / "model_1.pt", released / "model_0.pt")
     with pytest.raises(ValueError, match=r"already holds model_0\.pt"):
         play.main(["release", str(runs["ppo"]) + "/model_1.pt", "--out", str(released)])
+
+
+def test_compare_offers_the_broad_level_choices_the_broad_evaluation_knows() -> None:
+    """play.py names the choices itself (its parser stays light, without torch); each of the module's must be
+    among them (one the module lacks is refused by ``broad_evaluation``)."""
+    from asap_robotics.broad_evaluation import LEVEL_CHOICES
+
+    for level in LEVEL_CHOICES:
+        assert play.parse_compare_args(["run", "--broad-levels", level]).broad_levels == level
+    with pytest.raises(SystemExit):
+        play.parse_compare_args(["run", "--broad-levels", "lowest"])
