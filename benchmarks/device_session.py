@@ -17,7 +17,8 @@ rest to the next), runs with /tmp/site and the checkout on its Python path (and 
 ``$OUT``, which comes back from the machine). The last lines of each step's log are printed.
 
 Every call carries the tracked tree, and all it carries must fit 64 MiB: a wheel part (~58 MB), or
-example-robot-data's three robots (``.device_robots``, 20 MB). ``results/`` (28 MB now, and each finished
+example-robot-data's three robots (``.device_robots``, 20 MB, staged by ``python
+benchmarks/stage_robot_data.py``). ``results/`` (28 MB now, and each finished
 chunk adds its released runs) is therefore left out of the tree for the whole lease (``git rm -r --cached
 results`` and ``/results/`` in ``.git/info/exclude``, undone with ``git reset -- results`` after the lease);
 a chunk call carries ``results/campaign.json``, the only file of it the machine reads, as an ignored path,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import inspect
 import pathlib
+import shutil
 from types import ModuleType
 
 import mujoco
@@ -23,7 +24,7 @@ import mujoco
 from robots import allegro, anymal_c, franka, urdf
 from robots.urdf import RobotInfo, disable_collisions
 
-__all__ = ["NAMES", "RobotInfo", "disable_collisions", "info", "model", "spec"]
+__all__ = ["NAMES", "RobotInfo", "disable_collisions", "info", "model", "spec", "stage_robot_data"]
 
 _MODULES: dict[str, ModuleType] = {"franka": franka, "allegro": allegro, "anymal_c": anymal_c}
 NAMES: tuple[str, ...] = tuple(_MODULES)
@@ -50,3 +51,24 @@ def model(name: str) -> mujoco.MjModel:
 def info(name: str) -> RobotInfo:
     """Joint names, default pose and named frames of robot ``name`` (a new object each call)."""
     return _module(name).info()
+
+
+def stage_robot_data(dest: pathlib.Path) -> list[pathlib.Path]:
+    """Copy the example-robot-data descriptions the robots are built from into ``dest``; return the copies.
+
+    ``dest`` then has the layout ``ASAP_ROBOTICS_ROBOT_DATA`` names (``urdf.robot_data_dir``): the GPU machine
+    has no example-robot-data, and the whole distribution is larger than a device call carries. A
+    description already in ``dest`` is replaced.
+    """
+    source = urdf.robot_data_dir()
+    folders = sorted({info(name).source_urdf.relative_to(source).parts[0] for name in NAMES})
+    dest.mkdir(parents=True, exist_ok=True)
+    copies = []
+    for folder in folders:
+        target = dest / folder
+        if target.resolve() == (source / folder).resolve():
+            raise ValueError(f"{dest} is example-robot-data's own robots folder; stage into another")
+        shutil.rmtree(target, ignore_errors=True)
+        shutil.copytree(source / folder, target)
+        copies.append(target)
+    return copies

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import pathlib
+import xml.etree.ElementTree as ET
 
 import mujoco
 import numpy as np
@@ -436,3 +437,31 @@ def test_disable_collisions() -> None:
 def _sources(name: str) -> tuple[pathlib.Path, ...]:
     # The files robots.spec keys its cache on, found the same way.
     return (pathlib.Path(inspect.getfile(MODULES[name])), robots.info(name).source_urdf)
+
+
+def test_staged_robot_data_builds_every_robot(
+    tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # What a GPU machine gets instead of example-robot-data: the staged folders, read through the override.
+    copies = robots.stage_robot_data(tmp_path / "staged")
+    expected = {"panda_description", "allegro_hand_description", "anymal_c_simple_description"}
+    assert {copy.name for copy in copies} == expected
+    monkeypatch.setenv("ASAP_ROBOTICS_ROBOT_DATA", str(tmp_path / "staged"))
+    urdf.robot_data_dir.cache_clear()
+    try:
+        assert urdf.robot_data_dir() == (tmp_path / "staged").resolve()
+        for name, module in MODULES.items():
+            assert module.info().source_urdf.is_relative_to(tmp_path), name
+            meshes = [
+                m.get("filename", "")
+                for m in ET.fromstring(urdf.urdf_text(module.info().source_urdf)).iter("mesh")
+            ]
+            assert meshes and all(pathlib.Path(m).is_relative_to(tmp_path) for m in meshes), name
+            assert all(pathlib.Path(m).is_file() for m in meshes), name
+            staged = module.build().compile()  # reads every mesh from the staged copy
+            assert staged.nmeshvert == robots.model(name).nmeshvert, name
+        with pytest.raises(ValueError, match="own robots folder"):
+            robots.stage_robot_data(tmp_path / "staged")  # now the source itself: nothing is deleted
+        assert all(copy.is_dir() for copy in copies)
+    finally:
+        urdf.robot_data_dir.cache_clear()
