@@ -88,12 +88,21 @@ def table4(results: str, folders: dict[str, str] | None = None) -> str:
     return "\n".join(lines)
 
 
+TABLE_METHODS = ("ppo", "asap")
+"""The methods a Table 4 row compares; a task's baselines may have trained on other devices."""
+
+
 def _cards(task_dir: str, runs: list[dict]) -> str:
-    """The devices the compared runs trained on: as ``compare.json`` records them, or else from the
-    ``metrics.json`` of the runs released in the task's folder."""
-    names = {run["trained_on"] for run in runs if run.get("trained_on")}
+    """The devices the row's PPO and ASAP runs trained on: as ``compare.json`` records them, or else from
+    the ``metrics.json`` of those runs released in the task's folder."""
+    names = {
+        run["trained_on"]
+        for run in runs
+        if run.get("trained_on") and run.get("method", TABLE_METHODS[0]) in TABLE_METHODS
+    }
     if not names and os.path.isdir(task_dir):
-        released = (trained_on(os.path.join(task_dir, entry)) for entry in sorted(os.listdir(task_dir)))
+        entries = [e for e in sorted(os.listdir(task_dir)) if e.split("_s")[0] in TABLE_METHODS]
+        released = (trained_on(os.path.join(task_dir, entry)) for entry in entries)
         names = {name for name in released if name}
     return ", ".join(sorted(names)) or "—"
 

@@ -174,6 +174,10 @@ def test_table4_puts_each_compared_task_beside_the_paper(tmp_path) -> None:
     # A task compared elsewhere (reach on the CPU), its device as compare.json records it
     (tmp_path / "reach_cpu").mkdir()
     report["runs"] = [{"iterations": 300, "run": "/tmp/gone/ppo_s42", "trained_on": "cpu"}] * 6
+    # a baseline trained elsewhere is not the row's: the row compares PPO and ASAP
+    report["runs"] += [
+        {"iterations": 300, "run": "/tmp/gone/caps_s42", "method": "caps", "trained_on": "H100"}
+    ]
     (tmp_path / "reach_cpu" / "compare.json").write_text(json.dumps(report))
     reach = table4.table4(str(tmp_path), {"reach": str(tmp_path / "reach_cpu")}).splitlines()[2]
     assert reach.startswith("| reach | 300 | 3 |") and reach.endswith("| cpu |")
