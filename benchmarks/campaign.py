@@ -29,12 +29,15 @@ card, and each chunk's state (todo, running, done, blocked) with the card and da
         results/table4.md`` rebuilds the four-task table, and results/<task>/differences.md wants a look.
 
 A chunk whose runs did not all reach their iterations in a lease stays todo; its archive, carried into the
-next lease as runs/campaign/NAME.tar.gz, lets the runs go on there. Each call also writes the kernels its
-runs compiled with --kernel-cache D: kernels.tar.gz holds Warp's modules, torch_kernels.tar.gz Triton's and
+next lease as runs/campaign/NAME.tar.gz, lets the runs go on there. A run a few iterations short can go on
+here instead (``next --chunk NAME --root /tmp/campaign_cpu --min-chunk-s 5 --out DIR`` with the archive at
+that path; on Warp's CPU device lift's 4096 envs trained at ~2.4k env steps/s): its metrics.json then names
+the CPU as its device, and so does the plan's card for the chunk. Each call also writes the kernels its runs
+compiled with --kernel-cache D: kernels.tar.gz holds Warp's modules, torch_kernels.tar.gz Triton's and
 Inductor's caches (split into torch_kernels.tar.gz.0, .1, ... when it is over the 16 MiB the device tool
 brings back a file); carried as runs/campaign/kernels.tar.gz and runs/campaign/torch_kernels.tar.gz (or its
-parts), they spare the next lease the compiling. Before any lease has brought one back,
-``python benchmarks/cuda_kernels.py --out runs/campaign/kernels.tar.gz`` compiles the Warp part on the CPU.
+parts), they spare the next lease the compiling. Before any lease has brought one back, ``python
+benchmarks/cuda_kernels.py --out runs/campaign/kernels.tar.gz`` compiles the Warp part on the CPU.
 """
 
 from __future__ import annotations
