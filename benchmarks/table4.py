@@ -95,10 +95,11 @@ TABLE_METHODS = ("ppo", "asap")
 def _cards(task_dir: str, runs: list[dict]) -> str:
     """The devices the row's PPO and ASAP runs trained on: as ``compare.json`` records them, or else from
     the ``metrics.json`` of those runs released in the task's folder."""
+    # A run without a method is from a compare.json written before runs recorded theirs: the row's own.
     names = {
         run["trained_on"]
         for run in runs
-        if run.get("trained_on") and run.get("method", TABLE_METHODS[0]) in TABLE_METHODS
+        if run.get("trained_on") and run.get("method") in (None, *TABLE_METHODS)
     }
     if not names and os.path.isdir(task_dir):
         entries = [e for e in sorted(os.listdir(task_dir)) if e.split("_s")[0] in TABLE_METHODS]
