@@ -11,6 +11,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -266,3 +267,26 @@ def test_the_ccd_comparison_matches_contacts_by_pair_and_counts_what_differs() -
     np.testing.assert_allclose(sorted(found["depth"]), [0.0, 0.0005], atol=1e-12)
     summary = ccd.summarize([found], [0.002])
     assert summary["contacts_compared"] == 2 and summary["contacts_over_1e-4_m_depth_difference"] == 1
+
+
+def test_the_heightfield_work_count_takes_the_cells_under_a_geom_and_the_prisms_reaching_it() -> None:
+    """benchmarks/hfield_work.py's replica of MuJoCo-Warp's heightfield filter on a 5 × 5 field of 0.1 m
+    cells: a sphere over flat ground meets the 8 prisms of the 4 cells under it while its bottom is below
+    their top, none above it or off the field, and the 6 prisms around a raised vertex above flat ground."""
+    spec = importlib.util.spec_from_file_location("hfield_work", ROOT / "benchmarks" / "hfield_work.py")
+    assert spec is not None and spec.loader is not None
+    work = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(work)
+    xml = """<mujoco><asset><hfield name="field" nrow="5" ncol="5" size="0.2 0.2 0.1 0.05"/></asset>
+      <worldbody><geom type="hfield" hfield="field"/></worldbody></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    sphere, size, still = int(mujoco.mjtGeom.mjGEOM_SPHERE), np.array([0.03, 0.0, 0.0]), np.eye(3)
+
+    def count(x: float, y: float, z: float) -> int:
+        return work.prisms_to_gjk(model, 0, size, sphere, np.array([x, y, z]), still, 0.0)
+
+    assert count(0.0, 0.0, 0.02) == 8
+    assert count(0.0, 0.0, 0.05) == 0  # the sphere's bottom above the ground
+    assert count(0.5, 0.0, 0.0) == 0  # off the field
+    model.hfield_data[2 * 5 + 2] = 0.3  # the centre vertex (row 2, column 2), 0.03 m up
+    assert count(0.0, 0.0, 0.05) == 6
