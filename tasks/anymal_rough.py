@@ -32,7 +32,10 @@ Differences from Isaac Lab, where MuJoCo differs:
   world collides only with the terrain around its robot (:mod:`asap_robotics.terrain.collision_window`),
   which touches the same geoms at the same points as the whole terrain would: on an H200 at 4096 worlds
   that trains 1.24x faster (212k against 171k env steps/s, ``results/collision_window_h200.json``); the
-  heightfield narrowphase is most of what is left.
+  heightfield narrowphase is most of what is left, and the feet run 81 % of its GJK calls, the foot adapters
+  the rest (``results/hfield_work_anymal_rough_cpu.json``). 10 GJK/EPA iterations instead of 35 would step the
+  env 12 % faster on an H200 (``results/ccd_iterations_10_h200.json``) with contacts within 0.39 mm; the
+  task keeps 35, the count its released policies trained at.
 - Friction: Isaac Lab multiplies the terrain's 1.0 by the robot's static 0.8 / dynamic 0.6; MuJoCo has one
   coefficient per contact, the robot's geoms carry 0.8 with a higher priority than the terrain's.
 - Contact sensing: MuJoCo contact sensors (net force of each foot's, thigh's and the trunk's contacts),
