@@ -118,11 +118,9 @@ def prisms_to_gjk(
     return count
 
 
-def count_step(
-    env: Env, names: list[str], totals: dict[str, Counter[str]], longest: Counter[str]
-) -> set[tuple]:
-    """Add one state's candidates and prisms to ``totals``; return the (world, hfield, geom) candidates
-    with at least one prism to GJK."""
+def count_step(env: Env, names: list[str], totals: dict[str, Counter[str]], longest: Counter[str]) -> None:
+    """Add one state's candidates, prisms and heightfield contacts to ``totals`` (and each contact to
+    "contact pairs" by whether its candidate had a prism to GJK), the longest prism run to ``longest``."""
     mj_model = env.sim.mj_model
     model, data = env.sim.wp_model, env.sim.wp_data
     pairs, worlds = candidate_pairs(env)
@@ -157,13 +155,11 @@ def count_step(
     for world, (g1, g2) in zip(
         data.contact.worldid.numpy()[:count].tolist(), data.contact.geom.numpy()[:count].tolist(), strict=True
     ):
+        if mj_model.geom_type[g2] == mujoco.mjtGeom.mjGEOM_HFIELD:
+            g1, g2 = g2, g1
         if mj_model.geom_type[g1] == mujoco.mjtGeom.mjGEOM_HFIELD:
             totals["contacts"][group_of(names[g2])] += 1
             totals["contact pairs"][str((world, g1, g2) in working)] += 1
-        elif mj_model.geom_type[g2] == mujoco.mjtGeom.mjGEOM_HFIELD:
-            totals["contacts"][group_of(names[g1])] += 1
-            totals["contact pairs"][str((world, g2, g1) in working)] += 1
-    return working
 
 
 def main(argv: list[str] | None = None) -> int:

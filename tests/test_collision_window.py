@@ -240,13 +240,19 @@ def test_the_height_scan_and_the_picture_are_the_whole_terrain(twins: Twins) -> 
     assert np.array_equal(images[0], images[1])
 
 
+def benchmark(name: str) -> Any:
+    """The script ``benchmarks/<name>.py`` as a module (the folder is not a package)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_the_ccd_comparison_matches_contacts_by_pair_and_counts_what_differs() -> None:
     """benchmarks/ccd_fidelity.py's comparison: contacts of a pair are matched by position whatever their
     order, and pairs lost, gained or with another contact count are counted, not compared."""
-    spec = importlib.util.spec_from_file_location("ccd_fidelity", ROOT / "benchmarks" / "ccd_fidelity.py")
-    assert spec is not None and spec.loader is not None
-    ccd = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ccd)
+    ccd = benchmark("ccd_fidelity")
     up = [0.0, 0.0, 1.0]
     reference = {
         (0, 1, 2): np.array([[0.0, 0.0, 0.0, -0.010, *up], [0.5, 0.0, 0.0, -0.020, *up]]),
@@ -273,10 +279,7 @@ def test_the_heightfield_work_count_takes_the_cells_under_a_geom_and_the_prisms_
     """benchmarks/hfield_work.py's replica of MuJoCo-Warp's heightfield filter on a 5 × 5 field of 0.1 m
     cells: a sphere over flat ground meets the 8 prisms of the 4 cells under it while its bottom is below
     their top, none above it or off the field, and the 6 prisms around a raised vertex above flat ground."""
-    spec = importlib.util.spec_from_file_location("hfield_work", ROOT / "benchmarks" / "hfield_work.py")
-    assert spec is not None and spec.loader is not None
-    work = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(work)
+    work = benchmark("hfield_work")
     xml = """<mujoco><asset><hfield name="field" nrow="5" ncol="5" size="0.2 0.2 0.1 0.05"/></asset>
       <worldbody><geom type="hfield" hfield="field"/></worldbody></mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)
