@@ -202,6 +202,12 @@ class SimConfig:
     ccd_iterations: int = 35
     """Most GJK/EPA iterations of a convex collision (MuJoCo's default): heightfield prisms against feet and
     legs, boxes against cylinders. ``benchmarks/ccd_fidelity.py`` measures what fewer change."""
+    hfield_collision: Literal["mujoco_warp", "per_prism"] = "mujoco_warp"
+    """Who collides geoms with heightfields on MuJoCo-Warp: its own narrowphase (one thread walks a geom's
+    prisms) or :mod:`asap_robotics.heightfield_collision` (a thread per prism, the same contacts)."""
+    hfield_prisms_per_world: int = 64
+    """The per-prism collision's buffer: heightfield prisms under geoms per world and step, summed over the
+    worlds (an overflow is reported once per iteration)."""
     native_ccd: bool = True
     """MuJoCo's native convex collision (``False`` sets ``mjDSBL_NATIVECCD``: MuJoCo-Warp then collides
     box pairs with its dedicated box-box routine, up to 8 contacts, instead of the general convex path)."""

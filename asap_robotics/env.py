@@ -33,6 +33,7 @@ from tensordict import TensorDict
 from asap_robotics.cli import first_line
 from asap_robotics.config import EnvConfig
 from asap_robotics.entity import Entity
+from asap_robotics.heightfield_collision import HeightfieldCollision
 from asap_robotics.managers import (
     ActionManager,
     CommandManager,
@@ -114,6 +115,11 @@ class Env(VecEnv):
             njmax=cfg.sim.njmax,
             randomized_fields=randomized,
             collision_window=self._collision_window(model),
+            hfield_collision=(
+                HeightfieldCollision(cfg.sim.hfield_prisms_per_world)
+                if cfg.sim.hfield_collision == "per_prism"
+                else None
+            ),
         )
         self.env_origins = torch.zeros(num_envs, 3, device=self.device)
         """World position of each env's origin: zeros, unless a terrain places the envs on its tiles."""

@@ -24,6 +24,7 @@ import torch
 import warp as wp
 
 from asap_robotics.cli import first_line
+from asap_robotics.heightfield_collision import PRISM_BUFFER_OVERFLOW, HeightfieldCollision
 
 if TYPE_CHECKING:
     from asap_robotics.terrain.collision_window import WindowLayout
@@ -67,6 +68,7 @@ BUFFER_OVERFLOWS: dict[str, tuple[int, str]] = {
     # and that contact was dropped; no setting of ours enlarges it.
     "EPA horizon": (int(OverflowType.EPA_HORIZON), "nothing: MuJoCo-Warp's MJ_MAX_EPAHORIZON"),
     "height-field prisms": (int(OverflowType.HFIELD), "the height field's cell size"),
+    "height-field prism buffer": (PRISM_BUFFER_OVERFLOW, "SimConfig.hfield_prisms_per_world"),
     "contact-sensor matches": (int(OverflowType.CONTACT_MATCH), "the contact sensors' match limit"),
 }
 """Buffers whose overflow drops contacts or constraints. MuJoCo-Warp marks an overflow in a per-world
@@ -156,6 +158,7 @@ class Simulation:
         njmax: int,
         randomized_fields: Sequence[str] = (),
         collision_window: WindowRefill | None = None,
+        hfield_collision: HeightfieldCollision | None = None,
     ) -> None:
         """Upload ``model`` for ``num_worlds`` worlds and record the step, reset and kinematics graphs.
 
@@ -171,6 +174,8 @@ class Simulation:
                 (:mod:`asap_robotics.terrain.collision_window`), filled before every physics step. The
                 MuJoCo-Warp model then has the terrain geoms the slots stand for non-colliding; ``model``
                 itself (C MuJoCo's: the renderer's) keeps them.
+            hfield_collision: Takes the geom-heightfield pairs from MuJoCo-Warp's collision pass and
+                collides them with a thread per prism (:mod:`asap_robotics.heightfield_collision`).
         """
         self.mj_model = model
         self._names = name_tables(model)
@@ -205,6 +210,9 @@ class Simulation:
                 ) from None
             if collision_window is not None:
                 collision_window.bind(self.wp_model, self.wp_data)
+            if hfield_collision is not None:
+                hfield_collision.bind(self.wp_model, self.wp_data)
+            self.hfield_collision = hfield_collision
             # The device would print a line per overflowing world and substep; the env counts the
             # overflows instead and reports them once per training iteration.
             self.wp_model.opt.warn_overflow = 0

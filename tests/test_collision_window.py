@@ -137,6 +137,8 @@ def test_only_the_slots_and_the_border_collide_on_mujoco_warp(twins: Twins) -> N
     def terrain_pairs(env: Env) -> int:
         robot = {env.sim.geom_id(name) for name in COLLIDING_GEOMS}
         pairs = env.sim.wp_model.nxn_geom_pair_filtered.numpy()
+        if env.sim.hfield_collision is not None:  # it took the heightfield pairs from MuJoCo-Warp's list
+            pairs = np.concatenate([pairs, env.sim.hfield_collision.pairs])
         return int(sum(not (a in robot and b in robot) for a, b in pairs))
 
     slots = len(window.sim.collision_window.layout.slots)
