@@ -33,9 +33,14 @@ Differences from Isaac Lab, where MuJoCo differs:
   which touches the same geoms at the same points as the whole terrain would: on an H200 at 4096 worlds
   that trains 1.24x faster (212k against 171k env steps/s, ``results/collision_window_h200.json``); the
   heightfield narrowphase is most of what is left, and the feet run 81 % of its GJK calls, the foot adapters
-  the rest (``results/hfield_work_anymal_rough_cpu.json``). 10 GJK/EPA iterations instead of 35 would step the
-  env 12 % faster on an H200 (``results/ccd_iterations_10_h200.json``) with contacts within 0.39 mm; the
-  task keeps 35, the count its released policies trained at.
+  the rest (``results/hfield_work_anymal_rough_cpu.json``). So the feet's and the other geoms' heightfield
+  contacts come from :mod:`asap_robotics.heightfield_collision`, a GPU thread per prism instead of one per
+  geom: the same contacts and, on the CPU, the same trajectory to the bit
+  (``tests/test_heightfield_collision.py``; ``benchmarks/collision_window.py --hfield-collision`` times
+  both). 10 GJK/EPA
+  iterations instead of 35 would step the env 12 % faster on an H200
+  (``results/ccd_iterations_10_h200.json``) with contacts within 0.39 mm; the task keeps 35, the count its
+  released policies trained at.
 - Friction: Isaac Lab multiplies the terrain's 1.0 by the robot's static 0.8 / dynamic 0.6; MuJoCo has one
   coefficient per contact, the robot's geoms carry 0.8 with a higher priority than the terrain's.
 - Contact sensing: MuJoCo contact sensors (net force of each foot's, thigh's and the trunk's contacts),
@@ -173,7 +178,15 @@ def env_config(play: bool = False) -> EnvConfig:
         # candidates per world on average (the window's slots and the self pairs together). Candidates and
         # contacts share the buffer of nconmax × worlds; the row limit is per world. (Before the window,
         # over 1000 steps: 45 contacts and 89 rows at most.)
-        sim=SimConfig(dt=0.005, decimation=4, nconmax=32, njmax=128, iterations=10, ls_iterations=20),
+        sim=SimConfig(
+            dt=0.005,
+            decimation=4,
+            nconmax=32,
+            njmax=128,
+            iterations=10,
+            ls_iterations=20,
+            hfield_collision="per_prism",
+        ),
         episode_length_s=20.0,
         actions={"joint_pos": mdp.JointPositionActionConfig(scale=0.5, use_default_offset=True)},
         commands={
