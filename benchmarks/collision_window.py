@@ -3,6 +3,7 @@
     python benchmarks/collision_window.py --num-envs 4096 8192 16384 --out results/collision_window_h100.json
     python benchmarks/collision_window.py --num-envs 64 --train-iterations 0     # the CPU (Warp CPU device)
     python benchmarks/collision_window.py --paths on --ccd-iterations 35 20 10  # fewer GJK/EPA iterations
+    python benchmarks/collision_window.py --paths on --hfield-collision mujoco_warp per_prism
 
 Per world count and path, in one process on one device: the colliding geom pairs per world, raw physics
 (``decimation`` bare ``mjw.step`` calls recorded as one graph; at rest, and from the env's own states), the
@@ -37,8 +38,11 @@ from asap_robotics.sim import resolve_device  # noqa: E402
 TASK = "anymal_rough"
 
 
-def variant(window: bool, ccd_iterations: int | None) -> Callable[[EnvConfig], None]:
-    """The task's config with the window off (``window`` false) and another ccd iteration count."""
+def variant(
+    window: bool, ccd_iterations: int | None, hfield_collision: str | None
+) -> Callable[[EnvConfig], None]:
+    """The task's config with the window off (``window`` false), another ccd iteration count and another
+    heightfield collision (``SimConfig.hfield_collision``)."""
 
     def configure(cfg: EnvConfig) -> None:
         assert cfg.terrain is not None
@@ -46,21 +50,33 @@ def variant(window: bool, ccd_iterations: int | None) -> Callable[[EnvConfig], N
             cfg.terrain = dataclasses.replace(cfg.terrain, collision_window=None)
         if ccd_iterations is not None:
             cfg.sim.ccd_iterations = ccd_iterations
+        if hfield_collision is not None:
+            cfg.sim.hfield_collision = hfield_collision  # type: ignore[assignment]
 
     return configure
 
 
 def measure(
-    num_envs: int, window: bool, device: str, repeats: int, train_iterations: int, ccd_iterations: int | None
+    num_envs: int,
+    window: bool,
+    device: str,
+    repeats: int,
+    train_iterations: int,
+    ccd_iterations: int | None,
+    hfield_collision: str | None,
 ) -> dict[str, Any]:
     start = time.time()
-    env = tasks.make_env(TASK, num_envs, device=device, seed=0, configure=variant(window, ccd_iterations))
+    configure = variant(window, ccd_iterations, hfield_collision)
+    env = tasks.make_env(TASK, num_envs, device=device, seed=0, configure=configure)
+    taken = env.sim.hfield_collision.pairs if env.sim.hfield_collision is not None else ()
     row: dict[str, Any] = {
         "task": TASK,
         "num_envs": num_envs,
         "collision_window": window,
         "ccd_iterations": int(env.sim.mj_model.opt.ccd_iterations),
-        "pairs_per_world": int(env.sim.wp_model.nxn_geom_pair_filtered.shape[0]),
+        "hfield_collision": env.cfg.sim.hfield_collision,
+        # MuJoCo-Warp's pairs plus those the per-prism collision took from it.
+        "pairs_per_world": int(env.sim.wp_model.nxn_geom_pair_filtered.shape[0]) + len(taken),
         "build_s": round(time.time() - start, 1),
     }
     row.update(bench.env_measurements(env, repeats))
@@ -86,16 +102,17 @@ def rate(value: float) -> str:
 def table(rows: list[dict[str, Any]]) -> str:
     """One line per world count and path; throughputs in env steps/s."""
     columns = (
-        "worlds | window | ccd it. | pairs/world | raw at rest | raw (env states) | env step | env/raw "
-        "| ASAP training"
+        "worlds | window | ccd it. | hfield collision | pairs/world | raw at rest | raw (env states) "
+        "| env step | env/raw | ASAP training"
     )
-    lines = [f"| {columns} |", "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [f"| {columns} |", "|---:|---|---:|---|---:|---:|---:|---:|---:|---:|"]
     for row in rows:
         train = row.get("train_asap", {}).get("env_steps_per_s")
         cells = [
             str(row["num_envs"]),
             "on" if row["collision_window"] else "off",
             str(row.get("ccd_iterations", 35)),  # rows from before the column ran at MuJoCo's 35
+            row.get("hfield_collision", "mujoco_warp"),
             str(row["pairs_per_world"]),
             rate(row["raw_at_rest_env_steps_per_s"]),
             rate(row["raw_env_steps_per_s"]),
@@ -121,6 +138,13 @@ def main(argv: list[str] | None = None) -> int:
         default=[None],
         help="convex-collision iteration counts to time (default: the task's)",
     )
+    p.add_argument(
+        "--hfield-collision",
+        nargs="+",
+        choices=["mujoco_warp", "per_prism"],
+        default=[None],
+        help="heightfield collisions to time (SimConfig.hfield_collision; default: the task's)",
+    )
     p.add_argument("--out", help="JSON file to write")
     args = p.parse_args(argv)
     for count in args.ccd_iterations:
@@ -129,8 +153,10 @@ def main(argv: list[str] | None = None) -> int:
     device = resolve_device(args.device)
     rows: list[dict[str, Any]] = []
     for num_envs in args.num_envs:
-        for path, count in itertools.product(args.paths, args.ccd_iterations):
-            rows.append(measure(num_envs, path == "on", device, args.repeats, args.train_iterations, count))
+        for path, count, hfield in itertools.product(args.paths, args.ccd_iterations, args.hfield_collision):
+            rows.append(
+                measure(num_envs, path == "on", device, args.repeats, args.train_iterations, count, hfield)
+            )
             print(json.dumps(rows[-1]), flush=True)
             if args.out:
                 write_json(

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import inspect
+import itertools
 import os
 import shutil
 import tarfile
@@ -105,11 +106,17 @@ def recording_cuda_variants() -> Iterator[set[Variant]]:
         install(*originals)
 
 
-def load_task_kernels(task: str, num_envs: int) -> set[Variant]:
+def load_task_kernels(task: str, num_envs: int, hfield_collision: str | None = None) -> set[Variant]:
     """Build ``task``'s training env on the CPU and step it with random actions, so that Warp launches every
-    kernel of its physics, sensors, terrain and resets; return the variants those launches load on a card."""
+    kernel of its physics, sensors, terrain and resets; return the variants those launches load on a card.
+    ``hfield_collision`` overrides the task's ``SimConfig.hfield_collision``."""
+
+    def configure(cfg: Any) -> None:
+        if hfield_collision is not None:
+            cfg.sim.hfield_collision = hfield_collision
+
     with recording_cuda_variants() as variants:
-        env = tasks.make_env(task, num_envs, device="cpu", seed=0)
+        env = tasks.make_env(task, num_envs, device="cpu", seed=0, configure=configure)
         generator = torch.Generator().manual_seed(0)
         for _ in range(STEPS):
             env.step(torch.randn(num_envs, env.num_actions, generator=generator))
@@ -157,15 +164,22 @@ def main(argv: list[str] | None = None) -> int:
         "--num-envs", type=int, default=4, help="worlds of each CPU env (kernels do not depend on it)"
     )
     p.add_argument("--merge", action="store_true", help="keep the entries of an archive already at --out")
+    p.add_argument(
+        "--hfield-collision",
+        nargs="+",
+        choices=["mujoco_warp", "per_prism"],
+        default=[None],
+        help="heightfield collisions to compile each task with (default: the task's)",
+    )
     args = p.parse_args(argv)
     for name in args.tasks:
         tasks.check(name)
     cli.check_positive("--num-envs", args.num_envs)
     with tempfile.TemporaryDirectory() as cache:
         done: set[str] = set()
-        for task in args.tasks:
+        for task, hfield_collision in itertools.product(args.tasks, args.hfield_collision):
             start = time.time()
-            variants = load_task_kernels(task, args.num_envs)
+            variants = load_task_kernels(task, args.num_envs, hfield_collision)
             fresh = [(m, b) for m, b in variants if m.get_module_identifier(block_dim=b) not in done]
             refused = 0
             for module, block_dim in fresh:

@@ -7,6 +7,8 @@ prints put them in /tmp/site), one call runs one profile:
     python benchmarks/device_session.py check                 # the card, the stack, a 64-world step per task
     python benchmarks/device_session.py window --budget-s 560  # ANYmal's collision window on and off
     python benchmarks/device_session.py ccd --budget-s 560     # ANYmal's physics at fewer GJK/EPA iterations
+    python benchmarks/device_session.py hfield --kernel-cache /tmp/kc  # per-prism hfield collision vs MJW
+    python benchmarks/device_session.py baseline --kernel-cache /tmp/kc  # the same beside the whole terrain
     python benchmarks/device_session.py chunk --budget-s 560   # the next todo chunk of results/campaign.json
     python benchmarks/device_session.py training --budget-s 560  # training throughput and update layouts
     python benchmarks/device_session.py gpu-tests              # the suite's CUDA-graph tests (-m gpu)
@@ -77,6 +79,30 @@ PROFILES: dict[str, tuple[Step, ...]] = {
             "collision_window",
             (PYTHON, "benchmarks/collision_window.py", "--num-envs", "4096", "8192", "16384",
              "--train-iterations", "10", "--repeats", "30", "--out", "{out}/collision_window_gpu.json"),
+            1.0,
+        ),
+    ),
+    "hfield": (
+        Step(
+            "hfield_collision",
+            (PYTHON, "benchmarks/collision_window.py", "--paths", "on", "--hfield-collision", "per_prism",
+             "mujoco_warp", "--num-envs", "4096", "8192", "16384", "--train-iterations", "10", "--repeats",
+             "30", "--out", "{out}/hfield_collision_gpu.json"),
+            1.0,
+        ),
+    ),
+    "baseline": (
+        Step(
+            "whole_terrain",
+            (PYTHON, "benchmarks/collision_window.py", "--paths", "off", "on", "--hfield-collision",
+             "mujoco_warp", "per_prism", "--num-envs", "4096", "--train-iterations", "10", "--repeats", "30",
+             "--out", "{out}/hfield_collision_whole_terrain_gpu.json"),
+            0.75,
+        ),
+        Step(
+            "update_layouts",
+            (PYTHON, "benchmarks/update_layouts.py", "--task", "reach", "--num-envs", "4096", "--device",
+             "cuda", "--repeats", "10", "--out", "{out}/update_layouts_reach_4096.json"),
             1.0,
         ),
     ),
@@ -178,9 +204,24 @@ def main(argv: list[str] | None = None) -> int:
         "--budget-s", type=float, default=560.0, help="wall time of the whole profile (default 560)"
     )
     p.add_argument("--out", default=os.environ.get("OUT", os.path.join(ROOT, "runs", "device_out")))
+    p.add_argument(
+        "--kernel-cache",
+        metavar="DIR",
+        help="compile into DIR, filled first from runs/campaign/kernels.tar.gz and torch_kernels.tar.gz "
+        "when the call carried them and DIR is empty (the chunk profile passes its own to campaign.py)",
+    )
     args = p.parse_args(argv)
     if args.budget_s <= 0:
         p.error(f"--budget-s must be > 0, got {args.budget_s}")
+    if args.kernel_cache:
+        from campaign import KERNELS_ARCHIVE, TORCH_KERNELS_ARCHIVE, use_kernel_cache
+
+        carried = os.path.join(ROOT, "runs", "campaign")
+        use_kernel_cache(
+            args.kernel_cache,
+            os.path.join(carried, KERNELS_ARCHIVE),
+            os.path.join(carried, TORCH_KERNELS_ARCHIVE),
+        )
     return run_profile(args.profile, args.budget_s, args.out)
 
 
