@@ -102,7 +102,7 @@ PROFILES: dict[str, tuple[Step, ...]] = {
         Step(
             "update_layouts",
             (PYTHON, "benchmarks/update_layouts.py", "--task", "reach", "--num-envs", "4096", "--device",
-             "cuda", "--repeats", "10", "--out", "{out}/update_layouts_reach_4096.json"),
+             "cuda", "--repeats", "10", "--compiled-terms", "--out", "{out}/update_layouts_reach_4096.json"),
             1.0,
         ),
     ),

@@ -36,6 +36,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=1024)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     p.add_argument("--repeats", type=int, default=3, help="timed updates per variant (after one untimed)")
+    p.add_argument(
+        "--compiled-terms",
+        action="store_true",
+        help="also ASAP with its loss terms fused by torch.compile inside the captured step "
+        "(compile_smoothness; needs a working Triton on CUDA)",
+    )
     p.add_argument("--out", help="JSON file to write")
     args = p.parse_args(argv)
     tasks.get(args.task)  # one line naming the choices for an unknown task
@@ -54,10 +60,24 @@ def main(argv: list[str] | None = None) -> int:
             runner = Runner(env, update_variant_cfg(args.task, variant), log_dir=None, device=device)
             update_ms[f"{algo}_{layout}"] = 1e3 * update_seconds(runner, args.repeats)
             print(f"{algo:>4} {layout:<12} {update_ms[f'{algo}_{layout}']:8.1f} ms per update", flush=True)
+    if args.compiled_terms:
+        for layout in LAYOUTS:
+            overrides = {"capture_update": True, "compile_smoothness": True, "mini_batch_layout": layout}
+            runner = Runner(
+                env, update_variant_cfg(args.task, ("asap", overrides)), log_dir=None, device=device
+            )
+            name = f"asap_{layout}_compiled_terms"
+            update_ms[name] = 1e3 * update_seconds(runner, args.repeats)
+            print(f"asap {layout:<12} {update_ms[name]:8.1f} ms per update, terms compiled", flush=True)
     ratios = {
         f"asap_over_ppo_{layout}": update_ms[f"asap_{layout}"] / update_ms[f"ppo_{layout}"]
         for layout in LAYOUTS
     }
+    if args.compiled_terms:
+        for layout in LAYOUTS:
+            ratios[f"asap_compiled_terms_over_ppo_{layout}"] = (
+                update_ms[f"asap_{layout}_compiled_terms"] / update_ms[f"ppo_{layout}"]
+            )
     ratios["asap_trajectories_over_ppo_transitions"] = (
         update_ms["asap_trajectories"] / update_ms["ppo_transitions"]
     )
