@@ -112,7 +112,7 @@ def load_task_kernels(task: str, num_envs: int, hfield_collision: str | None = N
     ``hfield_collision`` overrides the task's ``SimConfig.hfield_collision``."""
 
     def configure(cfg: Any) -> None:
-        if hfield_collision is not None:
+        if hfield_collision is not None and cfg.terrain is not None:  # the others have no heightfield
             cfg.sim.hfield_collision = hfield_collision
 
     with recording_cuda_variants() as variants:
@@ -190,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{time.time() - start:.0f} s",
                 flush=True,
             )
-        pack(cache, args.out, args.merge)
+            # After every task, so that a later one failing keeps the minutes this one compiled
+            pack(cache, args.out, args.merge)
     print(f"wrote {args.out} ({os.path.getsize(args.out) / 2**20:.1f} MiB, {len(done)} modules)")
     return 0
 
