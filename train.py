@@ -144,6 +144,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "a host sync (default: on with CUDA)",
     )
     p.add_argument(
+        "--compile-terms",
+        action=argparse.BooleanOptionalAction,
+        help="torch.compile the smoothness terms (ASAP's, the baselines') into a few fused kernels, inside "
+        "the captured update step (default: off there; needs Triton on CUDA)",
+    )
+    p.add_argument(
         "--video",
         action="store_true",
         help="record world 0 for --video-length steps every --video-interval iterations into "
@@ -452,6 +458,8 @@ def train(args: argparse.Namespace) -> Runner:
     cfg["save_interval"] = session.save_interval
     if session.speed.capture_update is not None:
         cfg["algorithm"]["capture_update"] = session.speed.capture_update
+    if session.speed.compile_terms is not None:
+        cfg["algorithm"]["compile_smoothness"] = session.speed.compile_terms
     seed = config["seed"] + rank
 
     torch.manual_seed(seed)

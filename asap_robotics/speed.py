@@ -16,7 +16,8 @@ from typing import Any
 
 @dataclass(frozen=True)
 class SpeedSwitches:
-    """What ``train.py``'s ``--step-graph``, ``--compile-step`` and ``--capture-update`` set."""
+    """What ``train.py``'s ``--step-graph``, ``--compile-step``, ``--capture-update`` and ``--compile-terms``
+    set."""
 
     step_graph: bool | None = None
     """Replay the whole env step from one CUDA graph (default: on with CUDA)."""
@@ -24,6 +25,9 @@ class SpeedSwitches:
     """``torch.compile`` the env step's torch part (default: on with CUDA and Triton)."""
     capture_update: bool | None = None
     """Run each mini-batch step of the PPO update as one recorded CUDA graph (default: on with CUDA)."""
+    compile_terms: bool | None = None
+    """``torch.compile`` the method's smoothness terms into a few fused kernels, inside the recorded update
+    step where that runs (``SmoothPPO(compile_smoothness=...)``; default: only for the eager loop on CUDA)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> SpeedSwitches:

@@ -327,9 +327,7 @@ def test_capture_update_switch_defaults_and_refusals() -> None:
         make_runner("asap", capture_update=True, graph_smoothness=True)  # refused before the CUDA check
     compiled = make_runner("asap", capture_update=True, compile_smoothness=True).alg
     assert compiled._asap_losses.runs_as == "torch_compile" and compiled._captured_update is not None
-    assert not make_runner(
-        "asap", compile_smoothness=True
-    ).alg.capture_update  # asking for it: the eager loop
+    assert not make_runner("asap", compile_smoothness=True).alg.capture_update  # the CPU's default
     with pytest.raises(ValueError, match="capture_update=True is not possible: mixed precision"):
         make_runner("ppo", capture_update=True, use_mixed_precision=True)
     with pytest.raises(ValueError, match="the optimizer SGD has no fused form"):

@@ -619,3 +619,26 @@ def test_capture_update_flag_reaches_the_algorithm_and_a_resume_may_switch_it(tm
     config = read_json(str(run / "config.json"))
     assert config["capture_update"] is True
     assert [r["capture_update"] for r in config["resumes"]] == [False, False]
+
+
+def test_compile_terms_flag_reaches_the_algorithm_and_is_recorded(tmp_path, monkeypatch) -> None:
+    from asap_robotics.rl.asap import ASAP
+
+    built: list[tuple[bool, bool, str]] = []
+    init = ASAP.__init__
+
+    def recording_init(self, *args, **kwargs) -> None:
+        init(self, *args, **kwargs)
+        built.append((self.compile_smoothness, self.capture_update, self._asap_losses.runs_as))
+
+    monkeypatch.setattr(ASAP, "__init__", recording_init)
+    run = tmp_path / "run"
+    common = ["--algo", "asap", "--num-envs", "8", "--device", "cpu"]
+    flags = ["--max-iterations", "1", "--compile-terms", "--capture-update", "--run-dir", str(run)]
+    assert train.main([*common, *flags]) == 0
+    assert train.main([*common, "--resume", str(run), "--max-iterations", "2", "--no-compile-terms"]) == 0
+    # compiled inside the captured step, then eager terms (the CPU default); the update trained both times
+    assert built == [(True, True, "torch_compile"), (False, True, "eager")]
+    config = read_json(str(run / "config.json"))
+    assert config["compile_terms"] is True and config["resumes"][0]["compile_terms"] is False
+    assert read_json(str(run / "metrics.json"))["iterations_done"] == 2
