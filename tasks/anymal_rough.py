@@ -36,11 +36,11 @@ Differences from Isaac Lab, where MuJoCo differs:
   the rest (``results/hfield_work_anymal_rough_cpu.json``). So the feet's and the other geoms' heightfield
   contacts come from :mod:`asap_robotics.heightfield_collision`, a GPU thread per prism instead of one per
   geom: the same contacts and, on the CPU, the same trajectory to the bit
-  (``tests/test_heightfield_collision.py``; ``benchmarks/collision_window.py --hfield-collision`` times
-  both). 10 GJK/EPA
-  iterations instead of 35 would step the env 12 % faster on an H200
-  (``results/ccd_iterations_10_h200.json``) with contacts within 0.39 mm; the task keeps 35, the count its
-  released policies trained at.
+  (``tests/test_heightfield_collision.py``); on one H100 at 4096 worlds raw physics steps 355k env steps/s
+  against 241k with MuJoCo-Warp's narrowphase and 195k with the whole terrain colliding, and ``train.py``
+  trains ASAP at 295k (its last 10 of 150 iterations; ``results/hfield_collision_h100.json``). 10 GJK/EPA
+  iterations instead of 35 would step the env 12 % faster on an H200 (``results/ccd_iterations_10_h200.json``)
+  with contacts within 0.39 mm; the task keeps 35, the count its released policies trained at.
 - Friction: Isaac Lab multiplies the terrain's 1.0 by the robot's static 0.8 / dynamic 0.6; MuJoCo has one
   coefficient per contact, the robot's geoms carry 0.8 with a higher priority than the terrain's.
 - Contact sensing: MuJoCo contact sensors (net force of each foot's, thigh's and the trunk's contacts),
