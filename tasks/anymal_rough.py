@@ -35,10 +35,13 @@ Differences from Isaac Lab, where MuJoCo differs:
   heightfield narrowphase is most of what is left, and the feet run 81 % of its GJK calls, the foot adapters
   the rest (``results/hfield_work_anymal_rough_cpu.json``). So the feet's and the other geoms' heightfield
   contacts come from :mod:`asap_robotics.heightfield_collision`, a GPU thread per prism instead of one per
-  geom: the same contacts and, on the CPU, the same trajectory to the bit
-  (``tests/test_heightfield_collision.py``); on one H100 at 4096 worlds raw physics steps 355k env steps/s
-  against 241k with MuJoCo-Warp's narrowphase and 195k with the whole terrain colliding, and ``train.py``
-  trains ASAP at 295k (its last 10 of 150 iterations; ``results/hfield_collision_h100.json``). 10 GJK/EPA
+  geom: the same contacts to the bit (``tests/test_heightfield_collision.py``), placed after the stair boxes'
+  in the contact buffer, so where a foot touches both the solver rounds differently and an episode parts
+  from there (the released ASAP policy's evaluation: re 19.81 against 19.93, sm 4.481 against 4.480,
+  ``results/hfield_collision_eval_anymal_cpu.json``); on one H100 at 4096 worlds raw physics steps 355k
+  env steps/s against 241k with MuJoCo-Warp's narrowphase and 195k with the whole terrain colliding, and
+  ``train.py`` trains ASAP at 295k (its last 10 of 150 iterations; ``results/hfield_collision_h100.json``).
+  10 GJK/EPA
   iterations instead of 35 would step the env 12 % faster on an H200 (``results/ccd_iterations_10_h200.json``)
   with contacts within 0.39 mm; the task keeps 35, the count its released policies trained at.
 - Friction: Isaac Lab multiplies the terrain's 1.0 by the robot's static 0.8 / dynamic 0.6; MuJoCo has one
