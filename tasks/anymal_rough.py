@@ -36,7 +36,7 @@ Differences from Isaac Lab, where MuJoCo differs:
   the rest (``results/hfield_work_anymal_rough_cpu.json``). So the feet's and the other geoms' heightfield
   contacts come from :mod:`asap_robotics.heightfield_collision`, a GPU thread per prism instead of one per
   geom: the same contacts to the bit (``tests/test_heightfield_collision.py``), placed after the stair boxes'
-  in the contact buffer, so where a foot touches both the solver rounds differently and an episode parts
+  in the contact buffer, so where the feet touch both the solver rounds differently and an episode parts
   from there (the released ASAP policy's evaluation: re 19.81 against 19.93, sm 4.481 against 4.480,
   ``results/hfield_collision_eval_anymal_cpu.json``); on one H100 at 4096 worlds raw physics steps 355k
   env steps/s against 241k with MuJoCo-Warp's narrowphase and 195k with the whole terrain colliding, and
