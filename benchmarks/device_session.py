@@ -8,7 +8,6 @@ prints put them in /tmp/site), one call runs one profile:
     python benchmarks/device_session.py window --budget-s 560  # ANYmal's collision window on and off
     python benchmarks/device_session.py ccd --budget-s 560     # ANYmal's physics at fewer GJK/EPA iterations
     python benchmarks/device_session.py hfield --kernel-cache /tmp/kc  # per-prism hfield collision vs MJW
-    python benchmarks/device_session.py baseline --kernel-cache /tmp/kc  # the same beside the whole terrain
     python benchmarks/device_session.py chunk --budget-s 560   # the next todo chunk of results/campaign.json
     python benchmarks/device_session.py training --budget-s 560  # training throughput and update layouts
     python benchmarks/device_session.py gpu-tests              # the suite's CUDA-graph tests (-m gpu)
@@ -83,21 +82,20 @@ PROFILES: dict[str, tuple[Step, ...]] = {
         ),
     ),
     "hfield": (
+        # 2026-12-25 on one H100 with the CPU-compiled kernel cache: 87 s, 305 s and 45 s
+        Step(
+            "whole_terrain",
+            (PYTHON, "benchmarks/collision_window.py", "--paths", "off", "--hfield-collision", "mujoco_warp",
+             "--num-envs", "4096", "--train-iterations", "10", "--repeats", "20",
+             "--out", "{out}/hfield_collision_whole_terrain_gpu.json"),
+            0.25,
+        ),
         Step(
             "hfield_collision",
             (PYTHON, "benchmarks/collision_window.py", "--paths", "on", "--hfield-collision", "per_prism",
              "mujoco_warp", "--num-envs", "4096", "8192", "16384", "--train-iterations", "10", "--repeats",
-             "30", "--out", "{out}/hfield_collision_gpu.json"),
-            1.0,
-        ),
-    ),
-    "baseline": (
-        Step(
-            "whole_terrain",
-            (PYTHON, "benchmarks/collision_window.py", "--paths", "off", "on", "--hfield-collision",
-             "mujoco_warp", "per_prism", "--num-envs", "4096", "--train-iterations", "10", "--repeats", "30",
-             "--out", "{out}/hfield_collision_whole_terrain_gpu.json"),
-            0.75,
+             "20", "--out", "{out}/hfield_collision_gpu.json"),
+            0.85,
         ),
         Step(
             "update_layouts",
