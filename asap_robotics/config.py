@@ -21,7 +21,7 @@ import enum
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 import mujoco
 import torch
@@ -174,6 +174,11 @@ class ActionConfig:
 # Scene ------------------------------------------------------------------------------------------------
 
 
+HfieldCollision = Literal["mujoco_warp", "per_prism"]
+"""Who makes geom-heightfield contacts on MuJoCo-Warp (``SimConfig.hfield_collision``)."""
+HFIELD_COLLISIONS: tuple[str, ...] = get_args(HfieldCollision)
+
+
 @dataclass
 class SimConfig:
     """Physics settings: timestep, buffers and the constraint solver's options (MuJoCo's ``opt``)."""
@@ -202,7 +207,7 @@ class SimConfig:
     ccd_iterations: int = 35
     """Most GJK/EPA iterations of a convex collision (MuJoCo's default): heightfield prisms against feet and
     legs, boxes against cylinders. ``benchmarks/ccd_fidelity.py`` measures what fewer change."""
-    hfield_collision: Literal["mujoco_warp", "per_prism"] = "mujoco_warp"
+    hfield_collision: HfieldCollision = "mujoco_warp"
     """Who collides geoms with heightfields on MuJoCo-Warp: its own narrowphase (one thread walks a geom's
     prisms) or :mod:`asap_robotics.heightfield_collision` (a thread per prism, the same contacts)."""
     hfield_prisms_per_world: int = 64

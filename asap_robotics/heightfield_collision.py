@@ -639,10 +639,26 @@ class HeightfieldCollision:
         )  # fmt: skip
 
 
+ContactRow = tuple[int, int, int, int, np.ndarray]
+"""(world, geom, geom, contact index of the pair, [position, depth, frame (9)]) of one contact."""
+
+
+def contact_rows(d: mjw.Data) -> list[ContactRow]:
+    """The contact buffer's rows in its order, copied to the host: what the tests and benchmarks compare
+    between this collision and MuJoCo-Warp's."""
+    n = int(d.nacon.numpy()[0])
+    c = d.contact
+    geoms, worlds, index = c.geom.numpy()[:n], c.worldid.numpy()[:n], c.geomcollisionid.numpy()[:n]
+    values = np.concatenate(
+        [c.pos.numpy()[:n], c.dist.numpy()[:n, None], c.frame.numpy()[:n].reshape(n, 9)], axis=1
+    )
+    return [(int(worlds[i]), int(geoms[i, 0]), int(geoms[i, 1]), int(index[i]), values[i]) for i in range(n)]
+
+
 def _skip_heightfield_launches(model: mjw.Model) -> None:
     """Zero MuJoCo-Warp's count of geom-heightfield pairs, so that its narrowphase stops launching its
-    heightfield kernels over the whole contact buffer for pairs it no longer gets (3 kernels, 0.67 ms of an
-    ANYmal env step's 9.6 ms on an H100).
+    heightfield kernels over the whole contact buffer for pairs it no longer gets (3 kernels per physics
+    step).
 
     The count also picks the EPA iterations of box pairs: 16 when box-box is the only convex pair type
     left. Where zeroing would flip that choice the counts stay, and the empty launches with them."""

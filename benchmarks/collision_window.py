@@ -30,7 +30,7 @@ sys.path.insert(0, ROOT)
 
 import tasks  # noqa: E402
 from asap_robotics import bench, timing  # noqa: E402
-from asap_robotics.config import EnvConfig  # noqa: E402
+from asap_robotics.config import HFIELD_COLLISIONS, EnvConfig  # noqa: E402
 from asap_robotics.files import write_json  # noqa: E402
 from asap_robotics.rl.runner import Runner  # noqa: E402
 from asap_robotics.sim import resolve_device  # noqa: E402
@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--hfield-collision",
         nargs="+",
-        choices=["mujoco_warp", "per_prism"],
+        choices=HFIELD_COLLISIONS,
         default=[None],
         help="heightfield collisions to time (SimConfig.hfield_collision; default: the task's)",
     )

@@ -46,6 +46,7 @@ from warp._src import context as warp_context
 
 import tasks
 from asap_robotics import cli
+from asap_robotics.config import HFIELD_COLLISIONS
 from asap_robotics.files import write_tar_gz
 
 ARCH = 90
@@ -167,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--hfield-collision",
         nargs="+",
-        choices=["mujoco_warp", "per_prism"],
+        choices=HFIELD_COLLISIONS,
         default=[None],
         help="heightfield collisions to compile each task with (default: the task's)",
     )

@@ -15,7 +15,6 @@ first step of each kind of difference.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 
@@ -25,38 +24,17 @@ import torch
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-import mujoco_warp as mjw  # noqa: E402
+from hfield_contacts_match import with_collision  # noqa: E402 (this folder, on the path as the script's)
 
 from asap_robotics import cli  # noqa: E402
-from asap_robotics.config import EnvConfig  # noqa: E402
 from asap_robotics.evaluate import load_policy  # noqa: E402
-
-Contact = tuple[int, int, int, int, np.ndarray]
-
-
-def contacts(d: mjw.Data) -> list[Contact]:
-    """(world, geom, geom, contact index of the pair, [position, depth, frame]) in the buffer's order."""
-    n = int(d.nacon.numpy()[0])
-    c = d.contact
-    geoms, worlds, index = c.geom.numpy()[:n], c.worldid.numpy()[:n], c.geomcollisionid.numpy()[:n]
-    values = np.concatenate(
-        [c.pos.numpy()[:n], c.dist.numpy()[:n, None], c.frame.numpy()[:n].reshape(n, 9)], axis=1
-    )
-    return [(int(worlds[i]), int(geoms[i, 0]), int(geoms[i, 1]), int(index[i]), values[i]) for i in range(n)]
+from asap_robotics.heightfield_collision import ContactRow, contact_rows  # noqa: E402
 
 
-def same(a: list[Contact], b: list[Contact]) -> bool:
+def same(a: list[ContactRow], b: list[ContactRow]) -> bool:
     return [r[:4] for r in a] == [r[:4] for r in b] and all(
         np.array_equal(x[4], y[4]) for x, y in zip(a, b, strict=True)
     )
-
-
-def mujoco_warps_collision(cfg: EnvConfig) -> None:
-    cfg.sim = dataclasses.replace(cfg.sim, hfield_collision="mujoco_warp")
-
-
-def per_prism_collision(cfg: EnvConfig) -> None:
-    cfg.sim = dataclasses.replace(cfg.sim, hfield_collision="per_prism")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,8 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=1000, help="env steps at most (default 1000)")
     args = p.parse_args(argv)
     cli.check_positive("--steps", args.steps)
-    theirs = load_policy(args.run, device="cpu", configure=mujoco_warps_collision)
-    ours = load_policy(args.run, device="cpu", configure=per_prism_collision)
+    theirs = load_policy(args.run, device="cpu", configure=with_collision("mujoco_warp"))
+    ours = load_policy(args.run, device="cpu", configure=with_collision("per_prism"))
     obs = theirs.env.get_observations()
     first_reorder = None
     with torch.inference_mode():
@@ -78,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
                 stepped = policy.env.step(action)[0]
                 if policy is theirs:
                     obs = stepped
-            a, b = contacts(theirs.env.sim.wp_data), contacts(ours.env.sim.wp_data)
+            a, b = contact_rows(theirs.env.sim.wp_data), contact_rows(ours.env.sim.wp_data)
             if not same(sorted(a, key=lambda r: r[:4]), sorted(b, key=lambda r: r[:4])):
                 print(
                     f"step {step}: other contacts ({len(a)} with MuJoCo-Warp's collision, {len(b)} per prism)"

@@ -20,7 +20,7 @@ import os
 import platform
 import sys
 from collections import defaultdict
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
@@ -32,8 +32,9 @@ import mujoco_warp as mjw  # noqa: E402
 
 import tasks  # noqa: E402
 from asap_robotics import cli  # noqa: E402
-from asap_robotics.config import EnvConfig  # noqa: E402
+from asap_robotics.config import EnvConfig, HfieldCollision  # noqa: E402
 from asap_robotics.files import write_json  # noqa: E402
+from asap_robotics.heightfield_collision import contact_rows  # noqa: E402
 from asap_robotics.sim import resolve_device  # noqa: E402
 from asap_robotics.timing import device_name  # noqa: E402
 
@@ -42,13 +43,9 @@ TASK = "anymal_rough"
 
 def pair_contacts(d: mjw.Data) -> dict[tuple[int, int, int], np.ndarray]:
     """(world, geom, geom) -> (contacts, [position, depth]) sorted by depth."""
-    n = int(d.nacon.numpy()[0])
-    c = d.contact
-    geoms, worlds = c.geom.numpy()[:n], c.worldid.numpy()[:n]
-    values = np.concatenate([c.pos.numpy()[:n], c.dist.numpy()[:n, None]], axis=1)
     grouped: dict[tuple[int, int, int], list[np.ndarray]] = defaultdict(list)
-    for i in range(n):
-        grouped[(int(worlds[i]), int(geoms[i, 0]), int(geoms[i, 1]))].append(values[i])
+    for world, geom1, geom2, _index, values in contact_rows(d):
+        grouped[(world, geom1, geom2)].append(values[:4])
     return {key: np.array(sorted(rows, key=lambda v: float(v[3]))) for key, rows in grouped.items()}
 
 
@@ -68,7 +65,7 @@ def compare(
     }
 
 
-def with_collision(kind: Literal["mujoco_warp", "per_prism"]) -> Any:
+def with_collision(kind: HfieldCollision) -> Any:
     def configure(cfg: EnvConfig) -> None:
         cfg.sim = dataclasses.replace(cfg.sim, hfield_collision=kind)
 

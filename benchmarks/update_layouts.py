@@ -15,6 +15,7 @@ import argparse
 import os
 import platform
 import sys
+from typing import Any
 
 import torch
 
@@ -53,22 +54,21 @@ def main(argv: list[str] | None = None) -> int:
     env = tasks.make_env(
         args.task, num_envs=args.num_envs, device=device, capture_step=False, compile_step=False
     )
-    update_ms: dict[str, float] = {}
+    # name -> (algo, overrides): each algo per layout on the captured path, and with --compiled-terms
+    # ASAP again with its terms compiled inside the captured step
+    variants: dict[str, tuple[str, dict[str, Any]]] = {}
     for layout in LAYOUTS:
         for algo in ("ppo", "asap"):
-            variant = (algo, {"capture_update": True, "mini_batch_layout": layout})
-            runner = Runner(env, update_variant_cfg(args.task, variant), log_dir=None, device=device)
-            update_ms[f"{algo}_{layout}"] = 1e3 * update_seconds(runner, args.repeats)
-            print(f"{algo:>4} {layout:<12} {update_ms[f'{algo}_{layout}']:8.1f} ms per update", flush=True)
+            variants[f"{algo}_{layout}"] = (algo, {"capture_update": True, "mini_batch_layout": layout})
     if args.compiled_terms:
         for layout in LAYOUTS:
             overrides = {"capture_update": True, "compile_smoothness": True, "mini_batch_layout": layout}
-            runner = Runner(
-                env, update_variant_cfg(args.task, ("asap", overrides)), log_dir=None, device=device
-            )
-            name = f"asap_{layout}_compiled_terms"
-            update_ms[name] = 1e3 * update_seconds(runner, args.repeats)
-            print(f"asap {layout:<12} {update_ms[name]:8.1f} ms per update, terms compiled", flush=True)
+            variants[f"asap_{layout}_compiled_terms"] = ("asap", overrides)
+    update_ms: dict[str, float] = {}
+    for name, variant in variants.items():
+        runner = Runner(env, update_variant_cfg(args.task, variant), log_dir=None, device=device)
+        update_ms[name] = 1e3 * update_seconds(runner, args.repeats)
+        print(f"{name:<32} {update_ms[name]:8.1f} ms per update", flush=True)
     ratios = {
         f"asap_over_ppo_{layout}": update_ms[f"asap_{layout}"] / update_ms[f"ppo_{layout}"]
         for layout in LAYOUTS

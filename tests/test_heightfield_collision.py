@@ -16,7 +16,12 @@ import torch
 import tasks
 from asap_robotics.config import EnvConfig
 from asap_robotics.env import Env
-from asap_robotics.heightfield_collision import PRISM_BUFFER_OVERFLOW, HeightfieldCollision
+from asap_robotics.heightfield_collision import (
+    PRISM_BUFFER_OVERFLOW,
+    ContactRow,
+    HeightfieldCollision,
+    contact_rows,
+)
 
 FALLING_SHAPES = """
 <mujoco>
@@ -54,17 +59,10 @@ def upload(model: mujoco.MjModel, per_prism: HeightfieldCollision | None) -> tup
     return m, d
 
 
-def contacts(d: mjw.Data) -> list[tuple[int, int, int, int, np.ndarray]]:
-    """(world, geom, geom, contact index of the pair, [position, depth, frame]) sorted by the first four: a
-    heightfield's contacts come last with the per-prism collision, in world order with MuJoCo-Warp's."""
-    n = int(d.nacon.numpy()[0])
-    c = d.contact
-    geoms, worlds, index = c.geom.numpy()[:n], c.worldid.numpy()[:n], c.geomcollisionid.numpy()[:n]
-    values = np.concatenate(
-        [c.pos.numpy()[:n], c.dist.numpy()[:n, None], c.frame.numpy()[:n].reshape(n, 9)], axis=1
-    )
-    rows = [(int(worlds[i]), int(geoms[i, 0]), int(geoms[i, 1]), int(index[i]), values[i]) for i in range(n)]
-    return sorted(rows, key=lambda row: row[:4])
+def contacts(d: mjw.Data) -> list[ContactRow]:
+    """:func:`contact_rows` sorted by world, geoms and index: a heightfield's contacts come last with the
+    per-prism collision, in world order with MuJoCo-Warp's."""
+    return sorted(contact_rows(d), key=lambda row: row[:4])
 
 
 def test_every_convex_shape_gets_mujoco_warps_heightfield_contacts() -> None:
