@@ -103,6 +103,10 @@ COMPILED_TERMS_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "asap_compiled_terms": ("asap", {"capture_update": False, "graph_smoothness": False}),
     # ... and the captured step with the terms compiled inside it: a few fused kernels instead of ~70
     "asap_captured_compiled_terms": ("asap", {"capture_update": True, "compile_smoothness": True}),
+    "asap_captured_compiled_terms_trajectories": (
+        "asap",
+        {"capture_update": True, "compile_smoothness": True, "mini_batch_layout": "trajectories"},
+    ),
 }
 
 TRAIN_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {

@@ -7,6 +7,7 @@ prints put them in /tmp/site), one call runs one profile:
     python benchmarks/device_session.py check                 # the card, the stack, a 64-world step per task
     python benchmarks/device_session.py window --budget-s 560  # ANYmal's collision window on and off
     python benchmarks/device_session.py ccd --budget-s 560     # ANYmal's physics at fewer GJK/EPA iterations
+    python benchmarks/device_session.py trace --kernel-cache /tmp/kc  # kernel by kernel: ANYmal, reach update
     python benchmarks/device_session.py hfield --kernel-cache /tmp/kc  # per-prism hfield collision vs MJW
     python benchmarks/device_session.py chunk --budget-s 560   # the next todo chunk of results/campaign.json
     python benchmarks/device_session.py training --budget-s 560  # training throughput and update layouts
@@ -101,6 +102,25 @@ PROFILES: dict[str, tuple[Step, ...]] = {
             "update_layouts",
             (PYTHON, "benchmarks/update_layouts.py", "--task", "reach", "--num-envs", "4096", "--device",
              "cuda", "--repeats", "10", "--compiled-terms", "--out", "{out}/update_layouts_reach_4096.json"),
+            1.0,
+        ),
+    ),
+    "trace": (
+        # Where the time still goes: ANYmal's physics and env step kernel by kernel at 4096 worlds, and
+        # reach's captured PPO and ASAP updates with trajectory mini-batches
+        Step(
+            "anymal_kernels",
+            (PYTHON, "benchmarks/profile_step.py", "--task", "anymal_rough", "--num-envs", "4096",
+             "--skip-updates", "--variants", "graph_eager", "--repeats", "50", "--top", "45",
+             "--out", "{out}/profile_anymal_rough_4096.json"),
+            0.5,
+        ),
+        Step(
+            "reach_update_kernels",
+            (PYTHON, "benchmarks/profile_step.py", "--task", "reach", "--num-envs", "4096", "--variants",
+             "graph_eager", "--compiled-terms", "--update-variants", "ppo_captured_trajectories",
+             "asap_captured_trajectories", "asap_captured_compiled_terms_trajectories", "--top", "40",
+             "--out", "{out}/profile_update_reach_4096.json"),
             1.0,
         ),
     ),

@@ -164,6 +164,13 @@ def main(argv: list[str] | None = None) -> int:
         choices=list(VARIANTS),
         help="env-step variants to profile (default: all)",
     )
+    p.add_argument(
+        "--update-variants",
+        nargs="+",
+        metavar="NAME",
+        help="only these updates (names of asap_robotics.bench's update variants; default: all)",
+    )
+    p.add_argument("--top", type=int, default=12, help="costliest kernels listed per row (default 12)")
     p.add_argument("--out", help="JSON file to write")
     args = p.parse_args(argv)
     # On the CPU (a smoke test of this script) there are no kernels to count and no step graph.
@@ -188,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     raw_graph = record_raw_physics(env)
     report["raw"] = {"wall_ms": 1e3 * raw_physics_seconds(env, raw_graph, args.repeats)}
     with wp.ScopedDevice(env.sim.wp_device):
-        report["raw"].update(gpu_profile(lambda: wp.capture_launch(raw_graph), device, 10))
+        report["raw"].update(gpu_profile(lambda: wp.capture_launch(raw_graph), device, 10, args.top))
     # The kernels above are those of the raw graph at rest; the limit for the env step is its replay
     # from the env's own states, where the solver iterates more.
     report["raw"]["on_env_states_wall_ms"] = 1e3 * raw_physics_on_env_states_seconds(
@@ -209,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
 
         try:
             row: dict[str, Any] = {"wall_ms": wall_ms(step, device, args.repeats)}
-            row.update(gpu_profile(step, device, 10))
+            row.update(gpu_profile(step, device, 10, args.top))
             if graph and env._step_graph is not None:
                 replay = env._step_graph.replay
                 row["replay_only_wall_ms"] = wall_ms(replay, device, args.repeats)
@@ -228,7 +235,13 @@ def main(argv: list[str] | None = None) -> int:
         # PPO and ASAP in the loop users train with, eager and captured (the default on CUDA); with
         # --compiled-terms also ASAP's eager loop with its terms compiled, checked against the graphs first.
         runners: dict[str, Runner] = {}
-        for variant, algo_and_overrides in update_variants(device, args.compiled_terms).items():
+        variants = update_variants(device, args.compiled_terms)
+        unknown = sorted(set(args.update_variants or ()) - set(variants))
+        if unknown:
+            p.error(f"unknown --update-variants {unknown}; choose from: {', '.join(variants)}")
+        for variant, algo_and_overrides in variants.items():
+            if args.update_variants and variant not in args.update_variants:
+                continue
             cfg = update_variant_cfg(args.task, algo_and_overrides)
             runner = runners[variant] = Runner(env, cfg, log_dir=None, device=env.device)
             updates: dict[str, Any] = {}
@@ -255,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
             profile = profiled(runner.alg.update, device, 1, prepare=functools.partial(fill_rollout, runner))
             updates["host"] = host_summary(profile)
             updates["host_top_level_us_per_mini_batch"] = host_top_level_us(profile, mini_batches)
-            updates["gpu"] = gpu_summary(profile, mini_batches)
+            updates["gpu"] = gpu_summary(profile, mini_batches, args.top)
             if variant.endswith("_captured") and device == "cuda":
                 # The update's first host synchronization: the transfer of the losses at its end, if none
                 # comes earlier
