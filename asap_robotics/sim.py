@@ -22,6 +22,7 @@ import mujoco
 import mujoco_warp as mjw
 import torch
 import warp as wp
+from mujoco_warp import DisableBit
 
 from asap_robotics.cli import first_line
 from asap_robotics.heightfield_collision import PRISM_BUFFER_OVERFLOW, HeightfieldCollision
@@ -252,11 +253,29 @@ class Simulation:
     # Graph capture -----------------------------------------------------------------------------------
 
     def _step_once(self) -> None:
-        for _ in range(self.substeps):
-            self.physics_step()
+        self.physics_steps()
         # mj_step leaves the frames at the state before its last integration: bring them up to date so
         # that rewards and observations see the poses of the new state.
         mjw.kinematics(self.wp_model, self.wp_data)
+
+    def physics_steps(self) -> None:
+        """The ``substeps`` physics steps of one env step (Warp launches, no graph), sensors on the last only.
+
+        What an env reads of ``sensordata`` is the last physics step's (MuJoCo computes sensors in
+        ``mj_step`` from the state before it integrates, and the next step overwrites them), and sensors
+        feed nothing back into the dynamics: the steps before it compute theirs for nobody. Skipping them
+        leaves every state and the last step's ``sensordata`` as they were, to the bit, and saves ANYmal's
+        nine contact sensors (a match buffer filled and sorted per world and sensor) three times in four.
+        """
+        opt = self.wp_model.opt
+        flags = opt.disableflags
+        opt.disableflags = flags | int(DisableBit.SENSOR)
+        try:
+            for _ in range(self.substeps - 1):
+                self.physics_step()
+        finally:
+            opt.disableflags = flags
+        self.physics_step()
 
     def physics_step(self) -> None:
         """One MuJoCo-Warp physics step (Warp launches, no graph), the collision window filled first."""

@@ -43,17 +43,13 @@ def timed(fn: Callable[[], Any], device: str, repeats: int, warmup: int = 2) -> 
 
 
 def record_raw_physics(env: Env) -> wp.Graph:
-    """``decimation`` bare MuJoCo-Warp steps of all the env's worlds, recorded as one graph."""
+    """The env step's ``decimation`` bare MuJoCo-Warp steps of all its worlds (``Simulation.physics_steps``),
+    recorded as one graph."""
     sim = env.sim
     with wp.ScopedDevice(sim.wp_device):
-
-        def substeps() -> None:
-            for _ in range(sim.substeps):
-                sim.physics_step()
-
-        substeps()  # kernels loaded before the capture
+        sim.physics_steps()  # kernels loaded before the capture
         with wp.ScopedCapture() as capture:
-            substeps()
+            sim.physics_steps()
     return capture.graph
 
 

@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 import torch
+import warp as wp
 
 import tasks
 from asap_robotics import mdp
@@ -296,3 +297,28 @@ def test_play_differs_from_training_only_in_terrain_and_pushes() -> None:
     for field in dataclasses.fields(train):
         if field.name not in ("scene", "terrain", "events"):
             assert repr(getattr(train, field.name)) == repr(getattr(play, field.name)), field.name
+
+
+def test_sensors_on_the_last_physics_step_only_leave_state_and_readings_as_on_every_step() -> None:
+    """The env step computes sensors on its last physics step alone; every physics step computing them
+    (what ``mj_step`` does) ends in the same states and the same ``sensordata``, to the bit, while the
+    feet stand, slip and swing under random targets."""
+    env = anymal_env(8)
+    sim = env.sim
+    # The solver starts from the last step's accelerations: part of the state to rewind.
+    state = (sim.qpos, sim.qvel, sim.time, sim.qacc, wp.to_torch(sim.wp_data.qacc_warmstart))
+    generator = torch.Generator().manual_seed(3)
+    touched = 0
+    for _ in range(12):
+        sim.ctrl.copy_(0.5 * torch.randn(sim.ctrl.shape, generator=generator))
+        start = [tensor.clone() for tensor in state]
+        sim.physics_steps()
+        skipped = (sim.qpos.clone(), sim.qvel.clone(), sim.sensordata.clone())
+        for tensor, saved in zip(state, start, strict=True):
+            tensor.copy_(saved)
+        for _ in range(sim.substeps):
+            sim.physics_step()
+        for a, b in zip(skipped, (sim.qpos, sim.qvel, sim.sensordata), strict=True):
+            assert torch.equal(a, b)
+        touched += int((sim.sensordata != 0).any(dim=1).sum())
+    assert touched > 0  # the contact sensors did read something
