@@ -10,19 +10,13 @@ another, then keeps up to four of the contacts it found. A legged robot gives ea
 (ANYmal on rough terrain: 2.4 feet and 0.95 foot adapters a physics step), so in each warp one or two
 threads walk 4–18 prisms while the others wait, and the walk is most of a rough-terrain physics step.
 
-Here the same work is spread over launches run from MuJoCo-Warp's contact-filter callback at the end of its
-collision pass (inside the recorded step, no host sync):
+Here the same work is spread over three launches, run from MuJoCo-Warp's contact-filter callback at the end
+of its collision pass (inside the recorded step, no host sync):
 
 1. *candidates*: a thread per world and geom–heightfield pair runs MuJoCo-Warp's own broadphase test and
    heightfield filter, and lists the pairs that pass with the grid range under the geom;
-2. *prisms*, per geom type: a thread per prism of a listed pair builds that prism as MuJoCo-Warp does (the
-   same vertices, margin and GJK start point) and settles what it can cheaply: a sphere's or capsule's
-   prism runs ``ccd``'s GJK phase there, a box's, cylinder's or other shape's prism is dropped where a
-   face of the prism separates it from the geom (a separating-axis test); the rest (the EPA cases, and
-   the prisms no face separates) go on a dense list, where a thread per entry runs MuJoCo-Warp's whole
-   ``ccd``. GJK/EPA's threads are heavy in registers and long: packed, they no longer wait in warps of
-   prisms that had nothing to do (ANYmal's foot adapters: 6.2 prisms per world and step, 0.3 of them
-   left for ``ccd``; its feet: 10.8 prisms, 0.002 of them needing EPA);
+2. *prisms*: a thread per prism of a listed pair builds that prism as MuJoCo-Warp does (the same vertices,
+   margin and GJK start point) and runs MuJoCo-Warp's ``ccd`` on it;
 3. *contacts*: a thread per listed pair goes through its prisms' results in MuJoCo-Warp's order and keeps
    the contacts it keeps: the deepest, the one farthest from it, the one farthest from their line, the one
    farthest from the triangle's edges (MuJoCo's ``mjc_ConvexHField`` rule).
@@ -42,9 +36,9 @@ import mujoco_warp as mjw
 import numpy as np
 import warp as wp
 from mujoco_warp._src.collision_convex import _hfield_filter
-from mujoco_warp._src.collision_core import Geom, contact_params, geom_collision_pair, write_contact
+from mujoco_warp._src.collision_core import contact_params, geom_collision_pair, write_contact
 from mujoco_warp._src.collision_driver import MJ_COLLISION_TABLE, _broadphase_filter
-from mujoco_warp._src.collision_gjk import ccd, gjk_phase, support
+from mujoco_warp._src.collision_gjk import ccd
 from mujoco_warp._src.math import make_frame, upper_trid_index
 from mujoco_warp._src.types import (
     MJ_MAX_EPAFACES,
@@ -164,282 +158,6 @@ def _candidates_kernel(broadphase: tuple[int, ...]) -> Any:
     return find_candidates
 
 
-_SHRUNK_BY_CCD = (int(GeomType.SPHERE), int(GeomType.CAPSULE))
-"""Geom types whose prisms no separating-axis test may drop, so each runs ``ccd``'s GJK phase instead.
-``ccd`` runs GJK on their core (a point, a segment), and where GJK stops on its convergence test before its
-distance cutoff it reports a prism whose closest feature is an edge or a face as touching, at the depth of
-the geom's lowest point below the prism's top plane: MuJoCo-Warp's contacts include some from prisms the
-geom does not reach (a sphere on a random heightfield, ``tests/test_heightfield_collision.py``), and so must
-these. For the other types a separated prism makes no contact, and :func:`_separation` drops it first."""
-
-SEPARATION_SLACK = 1.0e-4
-"""How far (m) beyond the reach of a contact a prism must lie for :func:`_separation` to skip its GJK/EPA:
-well above ``ccd``'s distance tolerance, so that no prism it skips would have made a contact."""
-
-
-@wp.func
-def _prism(
-    hfield_size: wp.array[wp.vec4],
-    hfield_nrow: wp.array[int],
-    hfield_ncol: wp.array[int],
-    hfield_adr: wp.array[int],
-    hfield_data: wp.array[float],
-    data: int,
-    grid: wp.vec4i,
-    k: int,
-    margin: float,
-) -> mat63:
-    """Prism ``k`` of a pair's grid range ``grid`` in the heightfield's frame, built as MuJoCo-Warp builds
-    it: rows 0–2 the bottom, 3–5 the top (the pair's margin lifts the surface, as in MuJoCo-Warp)."""
-    size = hfield_size[data]
-    nrow = hfield_nrow[data]
-    ncol = hfield_ncol[data]
-    adr = hfield_adr[data]
-    dx = (2.0 * size[0]) / float(ncol - 1)
-    dy = (2.0 * size[1]) / float(nrow - 1)
-    # MuJoCo-Warp walks row r's grid points in the order (cmin, r+1), (cmin, r), (cmin+1, r+1),
-    # (cmin+1, r), ...; every point from the third on closes a prism with the two before it.
-    per_row = 2 * (grid[3] - grid[2])
-    row = grid[0] + k // per_row
-    step = k % per_row
-    prism = mat63()
-    for n in range(3):
-        point = step + n
-        column = grid[2] + point // 2
-        r = row + 1 - point % 2
-        x = dx * float(column) - size[0]
-        y = dy * float(r) - size[1]
-        prism[n, 0] = x
-        prism[n, 1] = y
-        prism[n, 2] = -size[3]
-        prism[n + 3, 0] = x
-        prism[n + 3, 1] = y
-        prism[n + 3, 2] = hfield_data[adr + r * ncol + column] * size[2] + margin
-    return prism
-
-
-@wp.func
-def _beyond_plane(geom: Geom, geomtype: int, normal: wp.vec3, point: wp.vec3) -> float:
-    """How far the whole of ``geom`` lies beyond the plane through ``point`` with outward ``normal`` (unit):
-    the signed distance of its point deepest toward the plane."""
-    return wp.dot(normal, support(geom, geomtype, -normal).point - point)
-
-
-@wp.func
-def _beyond_side(geom: Geom, geomtype: int, prism: mat63, i: int, j: int, k: int) -> float:
-    """:func:`_beyond_plane` for the prism's vertical side through top vertices ``i`` and ``j``, ``k`` the
-    third."""
-    edge = wp.vec3(prism[j, 0] - prism[i, 0], prism[j, 1] - prism[i, 1], 0.0)
-    normal = wp.normalize(wp.vec3(edge[1], -edge[0], 0.0))
-    a = wp.vec3(prism[i, 0], prism[i, 1], prism[i, 2])
-    if wp.dot(normal, wp.vec3(prism[k, 0], prism[k, 1], prism[k, 2]) - a) > 0.0:
-        normal = -normal
-    return _beyond_plane(geom, geomtype, normal, a)
-
-
-@wp.func
-def _separation(geom: Geom, geomtype: int, prism: mat63) -> float:
-    """A lower bound of the distance between ``geom`` (no margin) and the prism: the largest gap along the
-    prism's five face normals (a separating-axis test; 0 or less where none separates them)."""
-    t0 = wp.vec3(prism[3, 0], prism[3, 1], prism[3, 2])
-    t1 = wp.vec3(prism[4, 0], prism[4, 1], prism[4, 2])
-    t2 = wp.vec3(prism[5, 0], prism[5, 1], prism[5, 2])
-    top = wp.normalize(wp.cross(t1 - t0, t2 - t0))
-    if top[2] < 0.0:
-        top = -top
-    gap = _beyond_plane(geom, geomtype, top, t0)
-    gap = wp.max(gap, _beyond_plane(geom, geomtype, wp.vec3(0.0, 0.0, -1.0), wp.vec3(0.0, 0.0, prism[0, 2])))
-    gap = wp.max(gap, _beyond_side(geom, geomtype, prism, 3, 4, 5))
-    gap = wp.max(gap, _beyond_side(geom, geomtype, prism, 4, 5, 3))
-    return wp.max(gap, _beyond_side(geom, geomtype, prism, 5, 3, 4))
-
-
-@wp.func
-def _pair_in_field_frame(
-    geom_type: wp.array[int],
-    geom_dataid: wp.array2d[int],
-    geom_size: wp.array2d[wp.vec3],
-    mesh_vertadr: wp.array[int],
-    mesh_vertnum: wp.array[int],
-    mesh_graphadr: wp.array[int],
-    mesh_vert: wp.array[wp.vec3],
-    mesh_graph: wp.array[int],
-    mesh_polynum: wp.array[int],
-    mesh_polyadr: wp.array[int],
-    mesh_polynormal: wp.array[wp.vec3],
-    mesh_polyvertadr: wp.array[int],
-    mesh_polyvertnum: wp.array[int],
-    mesh_polyvert: wp.array[int],
-    mesh_polymapadr: wp.array[int],
-    mesh_polymapnum: wp.array[int],
-    mesh_polymap: wp.array[int],
-    geom_xpos: wp.array2d[wp.vec3],
-    geom_xmat: wp.array2d[wp.mat33],
-    pair: wp.vec2i,
-    world: int,
-    margin: float,
-) -> tuple[Geom, Geom]:
-    """The heightfield (at the origin, its frame) and the other geom in the heightfield's frame."""
-    geom1, geom2 = geom_collision_pair(
-        geom_type, geom_dataid, geom_size, mesh_vertadr, mesh_vertnum, mesh_graphadr, mesh_vert,
-        mesh_graph, mesh_polynum, mesh_polyadr, mesh_polynormal, mesh_polyvertadr, mesh_polyvertnum,
-        mesh_polyvert, mesh_polymapadr, mesh_polymapnum, mesh_polymap, geom_xpos, geom_xmat, pair, world,
-    )  # fmt: skip
-    field_pos = geom_xpos[world, pair[0]]
-    field_mat_t = wp.transpose(geom_xmat[world, pair[0]])
-    geom2.pos = field_mat_t @ (geom2.pos - field_pos)
-    geom2.rot = field_mat_t @ geom2.rot
-    geom2.margin = margin
-    geom1.pos = wp.vec3(0.0, 0.0, 0.0)
-    geom1.rot = wp.identity(n=3, dtype=float)
-    return geom1, geom2
-
-
-@wp.func
-def _record_contact(
-    index: int,
-    dist: float,
-    w1: wp.vec3,
-    w2: wp.vec3,
-    field_pos: wp.vec3,
-    field_mat: wp.mat33,
-    prism_touches: wp.array[int],
-    prism_dist: wp.array[float],
-    prism_pos: wp.array[wp.vec3],
-    prism_normal: wp.array[wp.vec3],
-):
-    """Prism ``index``'s contact from ``ccd``'s witness points (heightfield frame) into the world frame."""
-    frame = make_frame(w1 - w2)
-    prism_touches[index] = 1
-    prism_dist[index] = dist
-    prism_pos[index] = field_mat @ (0.5 * (w1 + w2)) + field_pos
-    prism_normal[index] = field_mat @ wp.vec3(frame[0, 0], frame[0, 1], frame[0, 2])
-
-
-@functools.cache
-def _reachable_prisms_kernel(other_type: int, gjk_iterations: int) -> Any:
-    @wp.kernel(module="unique", enable_backward=False)
-    def list_reachable_prisms(
-        opt_ccd_tolerance: wp.array[float],
-        geom_type: wp.array[int],
-        geom_condim: wp.array[int],
-        geom_dataid: wp.array2d[int],
-        geom_priority: wp.array[int],
-        geom_solmix: wp.array2d[float],
-        geom_solref: wp.array2d[wp.vec2],
-        geom_solimp: wp.array2d[vec5],
-        geom_size: wp.array2d[wp.vec3],
-        geom_friction: wp.array2d[wp.vec3],
-        geom_margin: wp.array2d[float],
-        geom_gap: wp.array2d[float],
-        geom_adhesion: wp.array2d[float],
-        mesh_vertadr: wp.array[int],
-        mesh_vertnum: wp.array[int],
-        mesh_graphadr: wp.array[int],
-        mesh_vert: wp.array[wp.vec3],
-        mesh_graph: wp.array[int],
-        mesh_polynum: wp.array[int],
-        mesh_polyadr: wp.array[int],
-        mesh_polynormal: wp.array[wp.vec3],
-        mesh_polyvertadr: wp.array[int],
-        mesh_polyvertnum: wp.array[int],
-        mesh_polyvert: wp.array[int],
-        mesh_polymapadr: wp.array[int],
-        mesh_polymapnum: wp.array[int],
-        mesh_polymap: wp.array[int],
-        hfield_size: wp.array[wp.vec4],
-        hfield_nrow: wp.array[int],
-        hfield_ncol: wp.array[int],
-        hfield_adr: wp.array[int],
-        hfield_data: wp.array[float],
-        pair_dim: wp.array[int],
-        pair_solref: wp.array2d[wp.vec2],
-        pair_solreffriction: wp.array2d[wp.vec2],
-        pair_solimp: wp.array2d[vec5],
-        pair_margin: wp.array2d[float],
-        pair_gap: wp.array2d[float],
-        pair_adhesion: wp.array2d[float],
-        pair_friction: wp.array2d[vec5],
-        geom_xpos: wp.array2d[wp.vec3],
-        geom_xmat: wp.array2d[wp.mat33],
-        slot: int,
-        prism_capacity: int,
-        nprism: wp.array[int],
-        prism_candidate: wp.array[int],
-        candidate_pair: wp.array[wp.vec2i],
-        candidate_pairid: wp.array[wp.vec2i],
-        candidate_world: wp.array[int],
-        candidate_grid: wp.array[wp.vec4i],
-        candidate_zmin: wp.array[float],
-        candidate_first_prism: wp.array[int],
-        candidate_nprism: wp.array[int],
-        nreachable: wp.array[int],
-        reachable: wp.array[int],
-        prism_touches: wp.array[int],
-        prism_dist: wp.array[float],
-        prism_pos: wp.array[wp.vec3],
-        prism_normal: wp.array[wp.vec3],
-    ):
-        p = wp.tid()
-        if p >= wp.min(nprism[slot], prism_capacity):
-            return
-        index = slot * prism_capacity + p
-        prism_touches[index] = 0
-        candidate = prism_candidate[index]
-        k = p - candidate_first_prism[candidate]
-        if k < 0 or k >= candidate_nprism[candidate]:
-            return  # a range reserved by a pair that did not fit (its entries are stale)
-        world = candidate_world[candidate]
-        pair = candidate_pair[candidate]
-        _pair, margin, gap, _condim, _friction, _solref, _solreffriction, _solimp, _adhesion = contact_params(
-            geom_condim, geom_priority, geom_solmix, geom_solref, geom_solimp, geom_friction, geom_margin,
-            geom_gap, geom_adhesion, pair_dim, pair_solref, pair_solreffriction, pair_solimp, pair_margin,
-            pair_gap, pair_adhesion, pair_friction, candidate_pair, candidate_pairid, candidate, world,
-        )  # fmt: skip
-        data = geom_dataid[world % geom_dataid.shape[0], pair[0]]
-        prism = _prism(hfield_size, hfield_nrow, hfield_ncol, hfield_adr, hfield_data, data,
-                       candidate_grid[candidate], k, margin)  # fmt: skip
-        zmin = candidate_zmin[candidate]
-        if prism[3, 2] < zmin and prism[4, 2] < zmin and prism[5, 2] < zmin:
-            return
-        if wp.static(other_type in _SHRUNK_BY_CCD):
-            # ccd's GJK phase here; only what needs EPA (the core inside the prism) goes on the list.
-            geom1, geom2 = _pair_in_field_frame(
-                geom_type, geom_dataid, geom_size, mesh_vertadr, mesh_vertnum, mesh_graphadr, mesh_vert,
-                mesh_graph, mesh_polynum, mesh_polyadr, mesh_polynormal, mesh_polyvertadr, mesh_polyvertnum,
-                mesh_polyvert, mesh_polymapadr, mesh_polymapnum, mesh_polymap, geom_xpos, geom_xmat, pair,
-                world, margin,
-            )  # fmt: skip
-            geom1.polyvert = prism
-            center = geom1.pos + geom1.rot @ (
-                prism[0] + prism[1] + prism[2] + prism[3] + prism[4] + prism[5]
-            ) * wp.static(1.0 / 6.0)
-            needs_epa, dist, ncontact, w1, w2, _result, _geom1, _geom2 = gjk_phase(
-                opt_ccd_tolerance[world % opt_ccd_tolerance.shape[0]], 0.0, gjk_iterations, geom1, geom2,
-                wp.static(int(GeomType.HFIELD)), other_type, center, geom2.pos,
-            )  # fmt: skip
-            if not needs_epa:
-                if ncontact > 0 and dist < margin + gap:
-                    _record_contact(
-                        index, dist, w1, w2, geom_xpos[world, pair[0]], geom_xmat[world, pair[0]],
-                        prism_touches, prism_dist, prism_pos, prism_normal,
-                    )  # fmt: skip
-                return
-        else:
-            _field, geom = _pair_in_field_frame(
-                geom_type, geom_dataid, geom_size, mesh_vertadr, mesh_vertnum, mesh_graphadr, mesh_vert,
-                mesh_graph, mesh_polynum, mesh_polyadr, mesh_polynormal, mesh_polyvertadr, mesh_polyvertnum,
-                mesh_polyvert, mesh_polymapadr, mesh_polymapnum, mesh_polymap, geom_xpos, geom_xmat, pair,
-                world, 0.0,
-            )  # fmt: skip
-            # ccd's margins inflate the pair by at most the margin; a contact needs dist < margin + gap.
-            if _separation(geom, other_type, prism) > 2.0 * wp.abs(margin) + wp.abs(gap) + SEPARATION_SLACK:
-                return
-        reachable[slot * prism_capacity + wp.atomic_add(nreachable, slot, 1)] = p
-
-    return list_reachable_prisms
-
-
 @functools.cache
 def _prisms_kernel(other_type: int, gjk_iterations: int, epa_iterations: int, warn_epa_horizon: bool) -> Any:
     @wp.kernel(module="unique", enable_backward=False)
@@ -488,48 +206,96 @@ def _prisms_kernel(other_type: int, gjk_iterations: int, epa_iterations: int, wa
         geom_xmat: wp.array2d[wp.mat33],
         slot: int,
         prism_capacity: int,
-        nreachable: wp.array[int],
-        reachable: wp.array[int],
+        scratch_capacity: int,
+        nprism: wp.array[int],
         prism_candidate: wp.array[int],
         candidate_pair: wp.array[wp.vec2i],
         candidate_pairid: wp.array[wp.vec2i],
         candidate_world: wp.array[int],
         candidate_grid: wp.array[wp.vec4i],
+        candidate_zmin: wp.array[float],
         candidate_first_prism: wp.array[int],
+        candidate_nprism: wp.array[int],
         epa_vert: wp.array2d[wp.vec3],
         epa_vert_index: wp.array2d[int],
         epa_face: wp.array2d[int],
         epa_pr: wp.array2d[wp.vec3],
         epa_norm2: wp.array2d[float],
         epa_horizon: wp.array2d[int],
+        nscratch: wp.array[int],
         prism_touches: wp.array[int],
         prism_dist: wp.array[float],
         prism_pos: wp.array[wp.vec3],
         prism_normal: wp.array[wp.vec3],
         overflow: wp.array[int],
     ):
-        scratch = wp.tid()  # one EPA scratch row per listed prism
-        if scratch >= nreachable[slot]:
+        p = wp.tid()
+        if p >= wp.min(nprism[slot], prism_capacity):
             return
-        p = reachable[slot * prism_capacity + scratch]
         index = slot * prism_capacity + p
+        prism_touches[index] = 0
         candidate = prism_candidate[index]
+        k = p - candidate_first_prism[candidate]
+        if k < 0 or k >= candidate_nprism[candidate]:
+            return  # a range reserved by a pair that did not fit (its entries are stale)
         world = candidate_world[candidate]
         pair = candidate_pair[candidate]
+        field = pair[0]
+        grid = candidate_grid[candidate]
+        # MuJoCo-Warp walks row r's grid points in the order (cmin, r+1), (cmin, r), (cmin+1, r+1),
+        # (cmin+1, r), ...; every point from the third on closes a prism with the two before it.
+        per_row = 2 * (grid[3] - grid[2])
+        row = grid[0] + k // per_row
+        step = k % per_row
+
         _pair, margin, gap, _condim, _friction, _solref, _solreffriction, _solimp, _adhesion = contact_params(
             geom_condim, geom_priority, geom_solmix, geom_solref, geom_solimp, geom_friction, geom_margin,
             geom_gap, geom_adhesion, pair_dim, pair_solref, pair_solreffriction, pair_solimp, pair_margin,
             pair_gap, pair_adhesion, pair_friction, candidate_pair, candidate_pairid, candidate, world,
         )  # fmt: skip
-        data = geom_dataid[world % geom_dataid.shape[0], pair[0]]
-        prism = _prism(hfield_size, hfield_nrow, hfield_ncol, hfield_adr, hfield_data, data,
-                       candidate_grid[candidate], p - candidate_first_prism[candidate], margin)  # fmt: skip
-        geom1, geom2 = _pair_in_field_frame(
+        data = geom_dataid[world % geom_dataid.shape[0], field]
+        size = hfield_size[data]
+        nrow = hfield_nrow[data]
+        ncol = hfield_ncol[data]
+        adr = hfield_adr[data]
+        dx = (2.0 * size[0]) / float(ncol - 1)
+        dy = (2.0 * size[1]) / float(nrow - 1)
+        prism = mat63()
+        for n in range(3):
+            point = step + n
+            column = grid[2] + point // 2
+            r = row + 1 - point % 2
+            x = dx * float(column) - size[0]
+            y = dy * float(r) - size[1]
+            prism[n, 0] = x
+            prism[n, 1] = y
+            prism[n, 2] = -size[3]
+            prism[n + 3, 0] = x
+            prism[n + 3, 1] = y
+            # The pair's margin lifts the surface, as in MuJoCo-Warp.
+            prism[n + 3, 2] = hfield_data[adr + r * ncol + column] * size[2] + margin
+        zmin = candidate_zmin[candidate]
+        if prism[3, 2] < zmin and prism[4, 2] < zmin and prism[5, 2] < zmin:
+            return
+        scratch = wp.atomic_add(nscratch, 0, 1)
+        if scratch >= scratch_capacity:
+            wp.atomic_or(overflow, world, PRISM_BUFFER_OVERFLOW)
+            return
+
+        geom1, geom2 = geom_collision_pair(
             geom_type, geom_dataid, geom_size, mesh_vertadr, mesh_vertnum, mesh_graphadr, mesh_vert,
             mesh_graph, mesh_polynum, mesh_polyadr, mesh_polynormal, mesh_polyvertadr, mesh_polyvertnum,
             mesh_polyvert, mesh_polymapadr, mesh_polymapnum, mesh_polymap, geom_xpos, geom_xmat, pair, world,
-            margin,
         )  # fmt: skip
+        # The other geom in the heightfield's frame, the heightfield at the origin.
+        field_pos = geom_xpos[world, field]
+        field_mat = geom_xmat[world, field]
+        field_mat_t = wp.transpose(field_mat)
+        geom2.pos = field_mat_t @ (geom2.pos - field_pos)
+        geom2.rot = field_mat_t @ geom2.rot
+        geom2.margin = margin
+        geom1.pos = wp.vec3(0.0, 0.0, 0.0)
+        geom1.rot = wp.identity(n=3, dtype=float)
         geom1.polyvert = prism
         center = geom1.pos + geom1.rot @ (
             prism[0] + prism[1] + prism[2] + prism[3] + prism[4] + prism[5]
@@ -556,11 +322,13 @@ def _prisms_kernel(other_type: int, gjk_iterations: int, epa_iterations: int, wa
             overflow,
         )
         # ccd reports one contact for separated geoms too.
-        if ncontact > 0 and dist < margin + gap:
-            _record_contact(
-                index, dist, w1, w2, geom_xpos[world, pair[0]], geom_xmat[world, pair[0]], prism_touches,
-                prism_dist, prism_pos, prism_normal,
-            )  # fmt: skip
+        if ncontact == 0 or dist >= margin + gap:
+            return
+        frame = make_frame(w1 - w2)
+        prism_touches[index] = 1
+        prism_dist[index] = dist
+        prism_pos[index] = field_mat @ (0.5 * (w1 + w2)) + field_pos
+        prism_normal[index] = field_mat @ wp.vec3(frame[0, 0], frame[0, 1], frame[0, 2])
 
     return collide_prisms
 
@@ -750,6 +518,7 @@ class HeightfieldCollision:
         # Buffers: every slot (other geom type) gets the whole budget, since one type may take it all.
         self.prism_capacity = data.nworld * self.prisms_per_world
         self.candidate_capacity = data.nworld * min(len(taken), 16)
+        self.scratch_capacity = self.prism_capacity
         nc, npr = nslot * self.candidate_capacity, nslot * self.prism_capacity
 
         def zeros(n: int | tuple[int, int], dtype: Any) -> wp.array:
@@ -757,8 +526,7 @@ class HeightfieldCollision:
 
         self._ncandidate = zeros(nslot, int)
         self._nprism = zeros(nslot, int)
-        self._nreachable = zeros(nslot, int)
-        self._reachable = zeros(npr, int)
+        self._nscratch = zeros(1, int)
         self._candidate = {
             "pair": zeros(nc, wp.vec2i),
             "pairid": zeros(nc, wp.vec2i),
@@ -775,15 +543,14 @@ class HeightfieldCollision:
             "pos": zeros(npr, wp.vec3),
             "normal": zeros(npr, wp.vec3),
         }
-        # One scratch row per prism that reaches GJK, shared by the slots' launches (they run in turn).
-        epa, rows = model.opt.ccd_iterations, self.prism_capacity
+        epa = model.opt.ccd_iterations
         self._epa = [
-            zeros((rows, 10 + 2 * epa), wp.vec3),
-            zeros((rows, 10 + 2 * epa), int),
-            zeros((rows, 6 + MJ_MAX_EPAFACES * epa), int),
-            zeros((rows, 6 + MJ_MAX_EPAFACES * epa), wp.vec3),
-            zeros((rows, 6 + MJ_MAX_EPAFACES * epa), float),
-            zeros((rows, MJ_MAX_EPAHORIZON), int),
+            zeros((self.scratch_capacity, 10 + 2 * epa), wp.vec3),
+            zeros((self.scratch_capacity, 10 + 2 * epa), int),
+            zeros((self.scratch_capacity, 6 + MJ_MAX_EPAFACES * epa), int),
+            zeros((self.scratch_capacity, 6 + MJ_MAX_EPAFACES * epa), wp.vec3),
+            zeros((self.scratch_capacity, 6 + MJ_MAX_EPAFACES * epa), float),
+            zeros((self.scratch_capacity, MJ_MAX_EPAHORIZON), int),
         ]
         chained = model.callback.contactfilter
 
@@ -800,7 +567,7 @@ class HeightfieldCollision:
         m, d = self._model, self._data
         self._ncandidate.zero_()
         self._nprism.zero_()
-        self._nreachable.zero_()
+        self._nscratch.zero_()
         c = self._candidate
         broadphase = (
             int(m.opt.broadphase_filter),
@@ -838,32 +605,19 @@ class HeightfieldCollision:
         ]  # fmt: skip
         p = self._prism
         warn_epa_horizon = bool(int(m.opt.warn_overflow) & int(OverflowType.EPA_HORIZON))
-        fields = [
-            m.opt.ccd_tolerance, m.geom_type, m.geom_condim, m.geom_dataid, m.geom_priority, m.geom_solmix,
-            m.geom_solref, m.geom_solimp, m.geom_size, m.geom_friction, m.geom_margin, m.geom_gap,
-            m.geom_adhesion, *meshes, m.hfield_size, m.hfield_nrow, m.hfield_ncol, m.hfield_adr,
-            m.hfield_data, m.pair_dim, m.pair_solref, m.pair_solreffriction, m.pair_solimp, m.pair_margin,
-            m.pair_gap, m.pair_adhesion, m.pair_friction, d.geom_xpos, d.geom_xmat,
-        ]  # fmt: skip
         for slot, other_type in enumerate(self.other_types):
-            # The prisms no contact can reach are dropped by a cheap test first, so that GJK/EPA's
-            # launch (its threads heavy in registers) runs on a dense list of the others.
-            wp.launch(
-                _reachable_prisms_kernel(other_type, m.opt.ccd_iterations),
-                dim=self.prism_capacity,
-                inputs=[
-                    *fields, slot, self.prism_capacity, self._nprism, self._prism_candidate, c["pair"],
-                    c["pairid"], c["world"], c["grid"], c["zmin"], c["first_prism"], c["nprism"],
-                ],
-                outputs=[self._nreachable, self._reachable, p["touches"], p["dist"], p["pos"], p["normal"]],
-            )  # fmt: skip
             wp.launch(
                 _prisms_kernel(other_type, m.opt.ccd_iterations, m.opt.ccd_iterations, warn_epa_horizon),
                 dim=self.prism_capacity,
                 inputs=[
-                    *fields, slot, self.prism_capacity, self._nreachable, self._reachable,
-                    self._prism_candidate, c["pair"], c["pairid"], c["world"], c["grid"], c["first_prism"],
-                    *self._epa,
+                    m.opt.ccd_tolerance, m.geom_type, m.geom_condim, m.geom_dataid, m.geom_priority,
+                    m.geom_solmix, m.geom_solref, m.geom_solimp, m.geom_size, m.geom_friction, m.geom_margin,
+                    m.geom_gap, m.geom_adhesion, *meshes, m.hfield_size, m.hfield_nrow, m.hfield_ncol,
+                    m.hfield_adr, m.hfield_data, m.pair_dim, m.pair_solref, m.pair_solreffriction,
+                    m.pair_solimp, m.pair_margin, m.pair_gap, m.pair_adhesion, m.pair_friction, d.geom_xpos,
+                    d.geom_xmat, slot, self.prism_capacity, self.scratch_capacity, self._nprism,
+                    self._prism_candidate, c["pair"], c["pairid"], c["world"], c["grid"], c["zmin"],
+                    c["first_prism"], c["nprism"], *self._epa, self._nscratch,
                 ],
                 outputs=[p["touches"], p["dist"], p["pos"], p["normal"], d.overflow],
             )  # fmt: skip
