@@ -47,8 +47,8 @@ Differences from Isaac Lab, where MuJoCo differs:
 - Friction: Isaac Lab multiplies the terrain's 1.0 by the robot's static 0.8 / dynamic 0.6; MuJoCo has one
   coefficient per contact, the robot's geoms carry 0.8 with a higher priority than the terrain's.
 - Contact sensing: MuJoCo contact sensors (net force of each foot's, thigh's and the trunk's contacts),
-  sampled once per env step after its physics; Isaac Lab keeps a 3-step history of the net force and
-  takes its maximum for the thigh and base checks.
+  computed on the env step's last physics step and read once per env step after its physics; Isaac Lab
+  keeps a 3-step history of the net force and takes its maximum for the thigh and base checks.
 - Solver: 10 iterations and 20 line-search iterations per physics step (MuJoCo's defaults are 100 / 50;
   the peers on MuJoCo-Warp use these for legged tasks), pyramidal cones.
 - Reset velocities: angular velocities are drawn about the base's axes (MuJoCo's free joint), Isaac Lab's
