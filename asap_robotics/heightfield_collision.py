@@ -10,13 +10,15 @@ another, then keeps up to four of the contacts it found. A legged robot gives ea
 (ANYmal on rough terrain: 2.4 feet and 0.95 foot adapters a physics step), so in each warp one or two
 threads walk 4–18 prisms while the others wait, and the walk is most of a rough-terrain physics step.
 
-Here the same work is spread over three launches, run from MuJoCo-Warp's contact-filter callback at the end
+Here the same work is spread over three stages, run from MuJoCo-Warp's contact-filter callback at the end
 of its collision pass (inside the recorded step, no host sync):
 
 1. *candidates*: a thread per world and geom–heightfield pair runs MuJoCo-Warp's own broadphase test and
    heightfield filter, and lists the pairs that pass with the grid range under the geom;
 2. *prisms*: a thread per prism of a listed pair builds that prism as MuJoCo-Warp does (the same vertices,
-   margin and GJK start point) and runs MuJoCo-Warp's ``ccd`` on it;
+   margin and GJK start point) and runs MuJoCo-Warp's ``ccd`` on it; one launch per geom type colliding
+   with the heightfield (ANYmal: feet, foot adapters, box slots), side by side on their own streams on a
+   GPU;
 3. *contacts*: a thread per listed pair goes through its prisms' results in MuJoCo-Warp's order and keeps
    the contacts it keeps: the deepest, the one farthest from it, the one farthest from their line, the one
    farthest from the triangle's edges (MuJoCo's ``mjc_ConvexHField`` rule).
@@ -468,6 +470,16 @@ def _keep_contacts(
         )  # fmt: skip
 
 
+@dataclasses.dataclass
+class _SideStreams:
+    """The GPU streams the second and later geom types' prism launches run on, and the events that fork
+    them from the caller's stream and join them back."""
+
+    streams: list[wp.Stream]
+    fork: wp.Event
+    joins: list[wp.Event]
+
+
 class HeightfieldCollision:
     """Takes every geom–heightfield pair of one MuJoCo-Warp model from its collision pass and collides them
     with one thread per prism (see the module docstring)."""
@@ -552,6 +564,17 @@ class HeightfieldCollision:
             zeros((self.scratch_capacity, 6 + MJ_MAX_EPAFACES * epa), float),
             zeros((self.scratch_capacity, MJ_MAX_EPAHORIZON), int),
         ]
+        # On a GPU each geom type's prisms run on a stream of their own, side by side: each launch is bound
+        # by its slowest thread (one EPA), not by the threads it keeps busy, so one after another they cost
+        # the sum of their tails and side by side about the longest. The first type stays on the caller's
+        # stream; the others fork from it and join it again before the contacts are kept.
+        self._side_streams: _SideStreams | None = None
+        if wp.get_device(device).is_cuda and nslot > 1:
+            self._side_streams = _SideStreams(
+                streams=[wp.Stream(device) for _ in range(nslot - 1)],
+                fork=wp.Event(device),
+                joins=[wp.Event(device) for _ in range(nslot - 1)],
+            )
         chained = model.callback.contactfilter
 
         def contact_filter(m: mjw.Model, d: mjw.Data) -> None:
@@ -605,6 +628,14 @@ class HeightfieldCollision:
         ]  # fmt: skip
         p = self._prism
         warn_epa_horizon = bool(int(m.opt.warn_overflow) & int(OverflowType.EPA_HORIZON))
+        side = self._side_streams
+        streams: list[wp.Stream | None] = [None] * len(self.other_types)
+        if side is not None:
+            main = wp.get_stream(d.geom_xpos.device)
+            main.record_event(side.fork)
+            for stream in side.streams:
+                stream.wait_event(side.fork)
+            streams = [None, *side.streams]
         for slot, other_type in enumerate(self.other_types):
             wp.launch(
                 _prisms_kernel(other_type, m.opt.ccd_iterations, m.opt.ccd_iterations, warn_epa_horizon),
@@ -620,7 +651,12 @@ class HeightfieldCollision:
                     c["first_prism"], c["nprism"], *self._epa, self._nscratch,
                 ],
                 outputs=[p["touches"], p["dist"], p["pos"], p["normal"], d.overflow],
+                stream=streams[slot],
             )  # fmt: skip
+        if side is not None:
+            for stream, joined in zip(side.streams, side.joins, strict=True):
+                stream.record_event(joined)
+                main.wait_event(joined)
         contact = d.contact
         wp.launch(
             _keep_contacts,

@@ -38,12 +38,12 @@ Differences from Isaac Lab, where MuJoCo differs:
   geom: the same contacts to the bit (``tests/test_heightfield_collision.py``), placed after the stair boxes'
   in the contact buffer, so where the feet touch both the solver rounds differently and an episode parts
   from there (the released ASAP policy's evaluation: re 19.81 against 19.93, sm 4.481 against 4.480,
-  ``results/hfield_collision_eval_anymal_cpu.json``); on one H100 at 4096 worlds raw physics steps 355k
-  env steps/s against 241k with MuJoCo-Warp's narrowphase and 195k with the whole terrain colliding, and
-  ``train.py`` trains ASAP at 295k (its last 10 of 150 iterations; ``results/hfield_collision_h100.json``).
-  10 GJK/EPA
-  iterations instead of 35 would step the env 12 % faster on an H200 (``results/ccd_iterations_10_h200.json``)
-  with contacts within 0.39 mm; the task keeps 35, the count its released policies trained at.
+  ``results/hfield_collision_eval_anymal_cpu.json``); with each geom type's prisms on a GPU stream of its
+  own, one H100 at 4096 worlds steps raw physics at 412k env steps/s against 198k with the whole terrain
+  colliding (2.08x), and ``train.py`` trains ASAP at 320k (its last 10 of 150 iterations; 305k over
+  iterations 2-150; ``results/hfield_streams_h100.json``). 10 GJK/EPA iterations instead of 35 would step
+  the env 12 % faster on an H200 (``results/ccd_iterations_10_h200.json``) with contacts within 0.39 mm;
+  the task keeps 35, the count its released policies trained at.
 - Friction: Isaac Lab multiplies the terrain's 1.0 by the robot's static 0.8 / dynamic 0.6; MuJoCo has one
   coefficient per contact, the robot's geoms carry 0.8 with a higher priority than the terrain's.
 - Contact sensing: MuJoCo contact sensors (net force of each foot's, thigh's and the trunk's contacts),
