@@ -26,7 +26,14 @@ from asap_robotics.rl.asap import ASAP, alignment_loss, prediction_loss, tempora
 from asap_robotics.rl.baselines import CAPS, L2C2, GradCAPS, hellinger_squared, l2c2_losses
 from asap_robotics.rl.config import AgentConfig, PolicyConfig, PPOConfig, train_cfg
 from asap_robotics.rl.models import PredictorMLPModel
-from asap_robotics.rl.smooth_ppo import ActorPass, SmoothPPO, history_key, masked_mean, valid_key
+from asap_robotics.rl.smooth_ppo import (
+    ActorPass,
+    SmoothPPO,
+    history_key,
+    masked_mean,
+    sum_over_rows,
+    valid_key,
+)
 
 OBS_DIM, CRITIC_EXTRA_DIM, NUM_ACTIONS = 3, 2, 2
 
@@ -108,6 +115,13 @@ def batch_of(observations: TensorDict) -> RolloutStorage.Batch:
 # ---------------------------------------------------------------------------------------------------------
 # The loss formulas against hand-computed numbers
 # ---------------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("rows", [1, 64, 1000])
+def test_a_compiled_sum_over_rows_in_blocks_is_the_plain_sum(rows: int) -> None:
+    values = torch.randn(rows, generator=torch.Generator().manual_seed(rows), dtype=torch.float64)
+    compiled = torch.compile(sum_over_rows, dynamic=False)(values)
+    assert compiled.item() == pytest.approx(values.sum().item(), rel=1e-12, abs=1e-12)
 
 
 def test_masked_mean_averages_valid_rows_only() -> None:

@@ -98,7 +98,7 @@ def row_weights(valid: torch.Tensor) -> torch.Tensor:
     Computing them once per mask lets several terms share them (see :func:`masked_mean`).
     """
     weights = valid.to(torch.float32)
-    return weights / weights.sum().clamp(min=1.0)
+    return weights / sum_over_rows(weights).clamp(min=1.0)
 
 
 def masked_mean(values: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -109,7 +109,26 @@ def masked_mean(values: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         valid: (batch,) bool, the rows to keep; or their :func:`row_weights`.
     """
     weights = row_weights(valid) if valid.dtype == torch.bool else valid
-    return (values.reshape(values.shape[0], -1).mean(dim=-1) * weights).sum()
+    return sum_over_rows(values.reshape(values.shape[0], -1).mean(dim=-1) * weights)
+
+
+COMPILED_SUM_BLOCK = 64
+"""Rows summed per block first when a sum over rows is compiled (see :func:`sum_over_rows`)."""
+
+
+def sum_over_rows(per_row: torch.Tensor) -> torch.Tensor:
+    """The sum of a (rows,) tensor; compiled, as blocks of :data:`COMPILED_SUM_BLOCK` rows, then the blocks.
+
+    Inductor gives a sum to one number a few thread blocks (three for reach's 24,576-row mini-batch on an
+    H100) and fuses the per-row work into it, so ASAP's terms, with their tanh and divisions, ran on three
+    SMs in one 26 µs kernel. Summed in blocks, the per-row work gets a thread block per 64 rows.
+    """
+    if not torch.compiler.is_compiling():
+        return per_row.sum()
+    padding = (-per_row.shape[0]) % COMPILED_SUM_BLOCK
+    if padding:
+        per_row = torch.nn.functional.pad(per_row, (0, padding))
+    return per_row.view(-1, COMPILED_SUM_BLOCK).sum(dim=-1).sum()
 
 
 def weighted_sum(terms: Mapping[str, torch.Tensor], weights: Mapping[str, float]) -> torch.Tensor:
