@@ -8,7 +8,6 @@ the eager stand-ins run (``tests/test_captured_update.py``) and on CUDA (``tests
 
 from __future__ import annotations
 
-import copy
 from typing import Any
 
 import torch
@@ -100,28 +99,23 @@ def step_difference(
 
 
 def asap_terms_difference(reference: Any, other: Any, device: str, calls: int = 4) -> dict[str, float]:
-    """Largest differences between two ASAP algorithms' loss regions, terms and gradients (of the inputs
-    and of the predictor head), over ``calls`` calls on fresh random mini-batches of one shape: a region
+    """Largest differences between two ASAP algorithms' loss regions, terms and gradients (of the stacked
+    means and predictions), over ``calls`` calls on fresh random mini-batches of one shape: a region
     replayed from graphs records on the first and replays on the others."""
     generator = torch.Generator(device=device).manual_seed(0)
-    batch, hidden_dim, action_dim = 1024, 64, 7
-    head = torch.nn.Linear(hidden_dim, action_dim, device=device)
-    heads = [copy.deepcopy(head), copy.deepcopy(head)]  # one per algorithm, kept across calls
+    batch, action_dim = 1024, 7
     worst = {"terms": 0.0, "gradients": 0.0}
     for _ in range(calls):
         stacked = torch.randn(3 * batch, action_dim, device=device, generator=generator)
-        hidden = torch.randn(3 * batch, hidden_dim, device=device, generator=generator)
+        predictions = torch.randn(3 * batch, action_dim, device=device, generator=generator)
         valid_t1 = torch.rand(batch, device=device, generator=generator) > 0.2
         valid_t2 = valid_t1 & (torch.rand(batch, device=device, generator=generator) > 0.2)
         results = []
-        for alg, predictor in zip((reference, other), heads, strict=True):
-            leaves = [stacked.clone().requires_grad_(), hidden.clone().requires_grad_()]
-            predictor.zero_grad(set_to_none=True)
-            terms = alg._asap_losses(
-                *leaves, predictor, (0, batch, 2 * batch), valid_t1, valid_t2, "reference", 1e-4
-            )
+        for alg in (reference, other):
+            leaves = [stacked.clone().requires_grad_(), predictions.clone().requires_grad_()]
+            terms = alg._asap_losses(*leaves, (0, batch, 2 * batch), valid_t1, valid_t2, "reference", 1e-4)
             terms["smoothness"].backward()
-            grads = [leaves[0].grad, leaves[1].grad, predictor.weight.grad, predictor.bias.grad]
+            grads = [leaf.grad for leaf in leaves]
             results.append(
                 ({k: v.detach().clone() for k, v in terms.items()}, [g.clone() for g in grads])  # type: ignore[union-attr]
             )

@@ -418,6 +418,16 @@ def test_predictor_model_forward_is_mlp_models() -> None:
     assert torch.allclose(mean, plain(obs))
     hidden = predictor.last_hidden(obs)
     assert torch.allclose(prediction, hidden @ predictor.predictor.weight.T + predictor.predictor.bias)
+    # The stacked matmul trains both layers as separate ones would.
+    mlp_output, prediction = predictor.mlp_output_and_prediction(obs)
+    (mlp_output.square().sum() + prediction.sum()).backward()
+    fused = [p.grad.clone() for p in (*predictor.mlp[-1].parameters(), *predictor.predictor.parameters())]
+    predictor.zero_grad()
+    (predictor.mlp[-1](hidden).square().sum() + predictor.predictor(hidden).sum()).backward()
+    separate = [p.grad for p in (*predictor.mlp[-1].parameters(), *predictor.predictor.parameters())]
+    for fused_grad, separate_grad in zip(fused, separate, strict=True):
+        assert separate_grad is not None and separate_grad.abs().sum() > 0
+        assert torch.allclose(fused_grad, separate_grad, atol=1e-6)
 
 
 def test_predictor_model_exports_the_actor_alone() -> None:
@@ -574,8 +584,8 @@ def test_neighbours_use_the_actor_normalizer() -> None:
     )
     expected_mean, expected_prediction = alg.actor.mean_and_prediction(previous)
     assert torch.allclose(actor_pass.means["t-1"], expected_mean, atol=1e-6)
-    assert actor_pass.hidden is not None and actor_pass.stacked_means is not None
-    prediction_t1 = alg.actor.predictor(actor_pass.hidden.chunk(3)[1])  # what asap_pass_losses applies
+    assert actor_pass.predictions is not None and actor_pass.stacked_means is not None
+    prediction_t1 = actor_pass.predictions.chunk(3)[1]  # what asap_pass_losses takes
     assert torch.allclose(prediction_t1, expected_prediction, atol=1e-6)
     assert torch.equal(actor_pass.stacked_means.chunk(3)[1], actor_pass.means["t-1"])
     assert torch.allclose(actor_pass.means["t"], alg.actor(batch.observations), atol=1e-6)
@@ -734,28 +744,26 @@ def test_loss_arithmetic_is_compiled_on_request_only() -> None:
 
 @pytest.mark.parametrize("compile_mode", [None, "reduce-overhead"])
 def test_compiled_terms_and_their_sum_match_the_eager_ones(compile_mode: str | None) -> None:
-    """The fused region (head, split, terms, λ-weighted sum) gives eager autograd's values and gradients,
-    in torch.compile's default mode and in the CUDA-graph mode (which on the CPU compiles without graphs)."""
+    """The fused region (split, terms, λ-weighted sum) gives eager autograd's values and gradients, in
+    torch.compile's default mode and in the CUDA-graph mode (which on the CPU compiles without graphs)."""
     eager = make_runner("asap").alg
     compiled = make_runner("asap", compile_smoothness=True, compile_mode=compile_mode).alg
     generator = torch.Generator().manual_seed(0)
-    batch, hidden_dim = 16, 8
+    batch = 16
     inputs = {
         "stacked_means": torch.randn(3 * batch, NUM_ACTIONS, generator=generator),
-        "hidden": torch.randn(3 * batch, hidden_dim, generator=generator),
+        "stacked_predictions": torch.randn(3 * batch, NUM_ACTIONS, generator=generator),
     }
     valid_t1 = torch.rand(batch, generator=generator) > 0.2
     valid_t2 = valid_t1 & (torch.rand(batch, generator=generator) > 0.2)
-    predictor = torch.nn.Linear(hidden_dim, NUM_ACTIONS)
     results = []
     for alg in (eager, compiled):
         leaves = {name: value.clone().requires_grad_() for name, value in inputs.items()}
-        head = copy.deepcopy(predictor)
         terms = alg._asap_losses(
-            leaves["stacked_means"], leaves["hidden"], head, (0, batch, 2 * batch), valid_t1, valid_t2
+            leaves["stacked_means"], leaves["stacked_predictions"], (0, batch, 2 * batch), valid_t1, valid_t2
         )
         terms["smoothness"].backward()
-        grads = [leaves["stacked_means"].grad, leaves["hidden"].grad, head.weight.grad, head.bias.grad]
+        grads = [leaves["stacked_means"].grad, leaves["stacked_predictions"].grad]
         results.append((terms, grads))
     (eager_terms, eager_grads), (compiled_terms, compiled_grads) = results
     assert compiled._asap_losses.runs_as == "torch_compile"
@@ -818,17 +826,15 @@ def test_graphed_region_detaches_the_logged_terms_and_trains_through_their_sum()
     generator = torch.Generator().manual_seed(0)
     inputs = [
         torch.randn(3 * 16, NUM_ACTIONS, generator=generator),
-        torch.randn(3 * 16, 8, generator=generator),
+        torch.randn(3 * 16, NUM_ACTIONS, generator=generator),
     ]
     valid = torch.rand(16, generator=generator) > 0.2
-    head = torch.nn.Linear(8, NUM_ACTIONS)
     results = []
     for region in (make_runner("asap").alg._asap_losses, replayed):
         leaves = [value.clone().requires_grad_() for value in inputs]
-        predictor = copy.deepcopy(head)
-        terms = region(*leaves, predictor, (0, 16, 32), valid, valid, "reference", 1e-4)
+        terms = region(*leaves, (0, 16, 32), valid, valid, "reference", 1e-4)
         terms["smoothness"].backward()
-        results.append((terms, [leaves[0].grad, leaves[1].grad, predictor.weight.grad]))
+        results.append((terms, [leaves[0].grad, leaves[1].grad]))
     (eager_terms, eager_grads), (graph_terms, graph_grads) = results
     for name, value in eager_terms.items():
         assert torch.equal(graph_terms[name], value.detach()), name
@@ -838,10 +844,10 @@ def test_graphed_region_detaches_the_logged_terms_and_trains_through_their_sum()
         assert graph_grad is not None and eager_grad is not None
         assert torch.equal(graph_grad, eager_grad)
     leaves = [value.clone().requires_grad_() for value in inputs]
-    replayed(*leaves, head, (0, 16, 32), valid, valid, "reference", 1e-4)
-    assert len(recordings) == 2  # the second head is another signature
+    replayed(*leaves, (0, 16, 32), valid, valid, "reference", 1e-4)
+    assert len(recordings) == 1  # the same signature replays
     alg.smoothness_weights["asap_L_S"] = 0.5
-    replayed(*leaves, head, (0, 16, 32), valid, valid, "reference", 1e-4)
-    assert len(recordings) == 3
+    replayed(*leaves, (0, 16, 32), valid, valid, "reference", 1e-4)
+    assert len(recordings) == 2
     with pytest.raises(TypeError, match="pass arguments positionally"):
-        replayed(*leaves, head, (0, 16, 32), valid, valid, temporal_form="reference")
+        replayed(*leaves, (0, 16, 32), valid, valid, temporal_form="reference")

@@ -20,6 +20,21 @@ from asap_robotics.rl.graphed import BoundCall, GraphedLoss
 ACTIONS, HIDDEN = 3, 5
 
 
+def head_and_asap_terms(
+    stacked: torch.Tensor,
+    hidden: torch.Tensor,
+    head: nn.Module,
+    starts: tuple[int, int, int],
+    valid_t1: torch.Tensor,
+    valid_t2: torch.Tensor,
+    form: str,
+    eps: float,
+) -> dict[str, torch.Tensor]:
+    """ASAP's terms with a predictor head applied inside the region: a loss with tensors, a module and
+    constants among its arguments, as a region may have."""
+    return asap_pass_losses(stacked, head(hidden), starts, valid_t1, valid_t2, form, eps)  # type: ignore[arg-type]
+
+
 class RecordingCapture:
     """Keeps what each recording was given and returns the bound call as it is."""
 
@@ -56,10 +71,10 @@ def terms_and_gradients(loss, head: nn.Linear, batch: int = 8) -> tuple[dict, li
 def test_bound_call_routes_tensors_modules_and_constants_to_their_places() -> None:
     head = nn.Linear(HIDDEN, ACTIONS)
     capture = RecordingCapture()
-    graphed = GraphedLoss(asap_pass_losses, capture=capture)
+    graphed = GraphedLoss(head_and_asap_terms, capture=capture)
     replayed_terms, replayed_grads = terms_and_gradients(graphed, head)
     eager_head = copy.deepcopy(head)
-    eager_terms, eager_grads = terms_and_gradients(asap_pass_losses, eager_head)
+    eager_terms, eager_grads = terms_and_gradients(head_and_asap_terms, eager_head)
 
     for name, value in eager_terms.items():
         assert torch.equal(replayed_terms[name], value), name
@@ -74,7 +89,7 @@ def test_bound_call_routes_tensors_modules_and_constants_to_their_places() -> No
 
 def test_recording_is_from_copies_with_the_callers_requires_grad() -> None:
     capture = RecordingCapture()
-    graphed = GraphedLoss(asap_pass_losses, capture=capture)
+    graphed = GraphedLoss(head_and_asap_terms, capture=capture)
     stacked, hidden, valid_t1, valid_t2 = asap_inputs(4)
     graphed(stacked, hidden, nn.Linear(HIDDEN, ACTIONS), starts(4), valid_t1, valid_t2, "reference", 1e-4)
     ((_, samples),) = capture.calls
@@ -87,7 +102,7 @@ def test_recording_is_from_copies_with_the_callers_requires_grad() -> None:
 def test_one_recording_per_signature_and_constants() -> None:
     weights = {"asap_L_S": 1.0}
     capture = RecordingCapture()
-    graphed = GraphedLoss(asap_pass_losses, constants=lambda: tuple(weights.items()), capture=capture)
+    graphed = GraphedLoss(head_and_asap_terms, constants=lambda: tuple(weights.items()), capture=capture)
     head = nn.Linear(HIDDEN, ACTIONS)
 
     def call(batch: int, form: str = "reference", module: nn.Module = head) -> None:
@@ -112,11 +127,11 @@ def test_a_failed_recording_warns_once_and_runs_eagerly() -> None:
     def failing_capture(bound: nn.Module, samples: tuple[torch.Tensor, ...]) -> nn.Module:
         raise RuntimeError("operation not permitted when stream is capturing")
 
-    graphed = GraphedLoss(asap_pass_losses, capture=failing_capture)
+    graphed = GraphedLoss(head_and_asap_terms, capture=failing_capture)
     head = nn.Linear(HIDDEN, ACTIONS)
-    with pytest.warns(UserWarning, match="CUDA-graph recording of asap_pass_losses failed.*capturing"):
+    with pytest.warns(UserWarning, match="CUDA-graph recording of head_and_asap_terms failed.*capturing"):
         terms, grads = terms_and_gradients(graphed, head)
-    eager_terms, eager_grads = terms_and_gradients(asap_pass_losses, copy.deepcopy(head))
+    eager_terms, eager_grads = terms_and_gradients(head_and_asap_terms, copy.deepcopy(head))
     assert all(torch.equal(terms[name], value) for name, value in eager_terms.items())
     assert all(torch.equal(a, b) for a, b in zip(grads, eager_grads, strict=True))
     assert isinstance(graphed.failed, RuntimeError) and not graphed.graphs

@@ -141,30 +141,28 @@ def asap_losses(
 
 def asap_pass_losses(
     stacked_means: torch.Tensor,
-    hidden: torch.Tensor,
-    predictor: torch.nn.Linear,
+    stacked_predictions: torch.Tensor,
     starts: tuple[int, int, int],
     valid_t1: torch.Tensor,
     valid_t2: torch.Tensor,
     temporal_form: TemporalForm = "reference",
     temporal_eps: float = TEMPORAL_EPS,
 ) -> dict[str, torch.Tensor]:
-    """:func:`asap_losses` of one actor pass holding s_t, s_{t-1} and s_{t-2}, π_P applied here.
+    """:func:`asap_losses` of one actor pass holding s_t, s_{t-1} and s_{t-2}.
 
-    Taking the pass whole lets one region (graphed or compiled) hold the head, the slicing into the three
-    states and the terms, forward and backward.
+    Taking the pass whole lets one region (graphed or compiled) hold the slicing into the three states and
+    the terms, forward and backward.
 
     Args:
         stacked_means: (rows of the pass, action_dim) μ on every row of the pass.
-        hidden: (rows of the pass, hidden) the actor's last hidden layer on the same rows.
-        predictor: π_P, the actor's predictor head.
+        stacked_predictions: (rows of the pass, action_dim) π_P on the same rows (``ActorPass.predictions``).
         starts: the first row of s_t, s_{t-1} and s_{t-2} in the pass (``ActorPass.starts``); each spans
             ``len(valid_t1)`` rows.
         valid_t1, valid_t2, temporal_form, temporal_eps: see :func:`asap_losses`.
     """
     rows = valid_t1.shape[0]
     mean, mean_t1, mean_t2 = (stacked_means[start : start + rows] for start in starts)
-    prediction_from_t1 = predictor(hidden[starts[1] : starts[1] + rows]).float()
+    prediction_from_t1 = stacked_predictions[starts[1] : starts[1] + rows].float()
     return asap_losses(
         mean, mean_t1, mean_t2, prediction_from_t1, valid_t1, valid_t2, temporal_form, temporal_eps
     )
@@ -216,12 +214,11 @@ class ASAP(SmoothPPO):
 
     def smoothness_losses(self, batch: RolloutStorage.Batch, actor: ActorPass) -> dict[str, torch.Tensor]:
         """L_S, L_P and L_T of the mini-batch, each over the rows whose neighbours share s_t's episode."""
-        if actor.stacked_means is None or actor.hidden is None or actor.starts is None:
-            raise ValueError("ASAP needs the whole actor pass: stacked_means, starts, the last hidden layer")
+        if actor.stacked_means is None or actor.predictions is None or actor.starts is None:
+            raise ValueError("ASAP needs the whole actor pass: stacked_means, starts, the head's predictions")
         return self._asap_losses(
             actor.stacked_means,
-            actor.hidden,
-            self._raw_actor.predictor,  # type: ignore[arg-type]
+            actor.predictions,
             (actor.starts["t"], actor.starts["t-1"], actor.starts["t-2"]),
             self.previous_valid(batch, 1),
             self.previous_valid(batch, 2),

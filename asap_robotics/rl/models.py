@@ -15,6 +15,7 @@ import torch
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
 from torch import nn
+from torch.nn import functional as F
 
 
 class PredictorMLPModel(MLPModel):
@@ -59,15 +60,20 @@ class PredictorMLPModel(MLPModel):
             hidden = layer(hidden)
         return hidden
 
-    def mlp_output_and_hidden(self, obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Raw MLP output (what ``forward()`` feeds the distribution) and the last hidden layer below it."""
-        hidden = self.last_hidden(obs)
-        return self.mlp[-1](hidden), hidden
-
     def mlp_output_and_prediction(self, obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Raw MLP output (what ``forward()`` feeds the distribution) and the prediction, in one pass."""
-        mlp_output, hidden = self.mlp_output_and_hidden(obs)
-        return mlp_output, self.predictor(hidden)
+        """Raw MLP output (what ``forward()`` feeds the distribution) and the prediction, in one pass.
+
+        The output layer and the head read the same hidden layer, so they run as one matmul with their
+        weights stacked: on a GPU a small-batch matmul costs its launch more than its rows, and the update
+        saves the head's own forward matmul and two backward ones (and the gradient add where the two
+        branches meet).
+        """
+        hidden = self.last_hidden(obs)
+        output_layer = self.mlp[-1]
+        weight = torch.cat((output_layer.weight, self.predictor.weight))
+        bias = torch.cat((output_layer.bias, self.predictor.bias))
+        mlp_output, prediction = F.linear(hidden, weight, bias).split(output_layer.out_features, dim=-1)
+        return mlp_output, prediction
 
     def mean_and_prediction(self, obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """Action mean μ(s) (pre-clip, what ``forward()`` returns deterministically) and prediction π_P(s)."""

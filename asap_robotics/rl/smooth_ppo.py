@@ -154,9 +154,10 @@ class ActorPass:
     stacked_means: torch.Tensor | None = None
     """(rows of the pass, action_dim) all of them: a loss that takes them whole keeps their slicing (and its
     backward) inside its own region (see :meth:`SmoothPPO.fused_terms`)."""
-    hidden: torch.Tensor | None = None
-    """(rows of the pass, hidden) the actor's last hidden layer, same rows; only for actors with a predictor
-    head (:class:`~asap_robotics.rl.models.PredictorMLPModel`), whose head the method applies itself."""
+    predictions: torch.Tensor | None = None
+    """(rows of the pass, action_dim) the predictor head π_P on the same rows (from the output layer's matmul,
+    see :meth:`~asap_robotics.rl.models.PredictorMLPModel.mlp_output_and_prediction`); only for actors with
+    a predictor head. Not cast: the method casts the rows it uses."""
     starts: dict[str, int] | None = None
     """The first row of each state of ``means`` in ``stacked_means`` (each spans ``batch`` rows). In the
     ``"transitions"`` layout the blocks follow one another in the order of ``means``; in the
@@ -658,19 +659,18 @@ class SmoothPPO(PPO):
         else:
             actor_input = batch.observations  # type: ignore[assignment]
 
-        # The steps of MLPModel.forward (latent -> MLP -> distribution), with the last hidden layer kept
-        # for a predictor head
+        # The steps of MLPModel.forward (latent -> MLP -> distribution), and a predictor head's output
         if isinstance(self._raw_actor, PredictorMLPModel):
-            mlp_output, hidden = self.actor.mlp_output_and_hidden(actor_input)  # type: ignore[operator]
+            mlp_output, predictions = self.actor.mlp_output_and_prediction(actor_input)  # type: ignore[operator]
         else:
-            mlp_output, hidden = self.actor.mlp(self.actor.get_latent(actor_input)), None
+            mlp_output, predictions = self.actor.mlp(self.actor.get_latent(actor_input)), None
         distribution = self.actor.distribution
         distribution.update(mlp_output[starts["t"] : starts["t"] + rows])  # type: ignore[union-attr]
         means = distribution.deterministic_output(mlp_output).float()  # type: ignore[union-attr]
         return ActorPass(
             means={name: means[start : start + rows] for name, start in starts.items()},
             stacked_means=means,
-            hidden=hidden,
+            predictions=predictions,
             starts=starts,
         )
 
