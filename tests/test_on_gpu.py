@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import os
 
+import mujoco_warp as mjw
 import pytest
 import torch
+import warp as wp
 
 import tasks
 from asap_robotics import bench, equivalence
+from asap_robotics.heightfield_collision import contact_rows
 from asap_robotics.rl.runner import Runner
 
 pytestmark = [
@@ -84,6 +87,40 @@ def test_the_graphed_asap_terms_are_the_compiled_ones() -> None:
     )
     difference = equivalence.asap_terms_difference(graphed, compiled, DEVICE)
     assert difference["terms"] <= 1e-5 and difference["gradients"] <= 1e-5, difference
+
+
+def test_heightfield_prisms_side_by_side_make_the_contacts_one_after_another_makes() -> None:
+    """ANYmal's per-prism heightfield collision with each geom type's prisms on a stream of its own against
+    the same launches on one stream, on the same state: the same contacts, to the bit. The buffer's order
+    comes from atomics on a card, so the rows are compared sorted."""
+    env = tasks.make_env(
+        "anymal_rough", WORLDS, device=DEVICE, seed=0, capture_step=False, compile_step=False
+    )
+    generator = torch.Generator(device=env.device).manual_seed(0)
+    for _ in range(20):
+        env.step(0.5 * torch.randn(WORLDS, env.num_actions, device=env.device, generator=generator))
+    collision = env.sim.hfield_collision
+    assert collision is not None
+    side_streams = collision._side_streams
+    if DEVICE.startswith("cuda"):
+        assert side_streams is not None and len(side_streams.streams) == len(collision.other_types) - 1
+    rows = []
+    try:
+        for streams in (side_streams, None):
+            collision._side_streams = streams
+            with wp.ScopedDevice(env.sim.wp_device):
+                mjw.collision(env.sim.wp_model, env.sim.wp_data)
+            rows.append(
+                sorted(
+                    (world, g1, g2, *values.tolist())
+                    for world, g1, g2, _, values in contact_rows(env.sim.wp_data)
+                )
+            )
+    finally:
+        collision._side_streams = side_streams
+    side_by_side, one_after_another = rows
+    assert len(side_by_side) > WORLDS  # the feet stand on the terrain
+    assert side_by_side == one_after_another
 
 
 def test_a_failed_capture_leaves_cuda_usable() -> None:
